@@ -1,0 +1,24 @@
+# gtr — main configuration. Every stage is a config group (DESIGN §4); see README "Configuration".
+defaults:
+  - ray: local
+  - synth: demo
+  - _self_
+
+# A sequence folder in the BundleSDF / YCBInEOAT layout, or "demo" for a generated synthetic sequence.
+input: ???
+# The run folder; also Hydra's run directory, so the resolved config lands in ${output}/.hydra.
+output: runs/${now:%Y-%m-%d_%H-%M-%S}
+# Decode every image up front to catch corrupt files (turn off only for trusted, very long sequences).
+validate_images: true
+# Where the real YCB meshes live (used by synth.object=ycb:NAME).
+ycb_dir: ${oc.env:GTR_YCB_DIR,../shared/data/ycb}
+progress: true
+
+hydra:
+  run:
+    dir: ${output}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

@@ -1,0 +1,7 @@
+# Join a running Ray cluster (ray start --head ...); tasks and actors run there unchanged.
+address: auto
+num_cpus: null
+include_dashboard: false
+remote:
+  num_cpus: 1
+  max_retries: 2

@@ -1,0 +1,94 @@
+"""Small rigid-body and camera helpers.
+
+Conventions (DESIGN §1): metres, OpenCV pinhole camera (x right, y down, z forward),
+poses are ``ob_in_cam`` 4x4 float64 matrices with ``x_cam = T @ x_obj``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+def make_pose(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+    """4x4 pose from a 3x3 rotation and a 3-vector translation (metres)."""
+    pose = np.eye(4)
+    pose[:3, :3] = rotation
+    pose[:3, 3] = translation
+    return pose
+
+
+def invert_pose(pose: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid 4x4 transform (or a stack [..., 4, 4])."""
+    rot = pose[..., :3, :3]
+    trans = pose[..., :3, 3]
+    inv = np.zeros_like(pose)
+    inv[..., :3, :3] = np.swapaxes(rot, -1, -2)
+    inv[..., :3, 3] = -np.einsum("...ji,...j->...i", rot, trans)
+    inv[..., 3, 3] = 1.0
+    return inv
+
+
+def transform_points(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply a 4x4 transform to points [N, 3]."""
+    return points @ pose[:3, :3].T + pose[:3, 3]
+
+
+def rotation_about(axis: np.ndarray, angle_rad: float) -> np.ndarray:
+    """3x3 rotation of ``angle_rad`` about ``axis`` (any length)."""
+    axis = np.asarray(axis, dtype=np.float64)
+    return Rotation.from_rotvec(axis / np.linalg.norm(axis) * angle_rad).as_matrix()
+
+
+def geodesic_deg(rot_a: np.ndarray, rot_b: np.ndarray) -> np.ndarray:
+    """Geodesic angle between rotations [..., 3, 3] in degrees (arccos argument clipped)."""
+    rel = np.swapaxes(rot_a, -1, -2) @ rot_b
+    cos = (np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def is_rigid(pose: np.ndarray, atol: float = 1e-6) -> bool:
+    """True when ``pose`` is a finite 4x4 rigid transform (orthonormal, det +1, last row 0 0 0 1)."""
+    pose = np.asarray(pose)
+    if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
+        return False
+    rot = pose[:3, :3]
+    return (
+        np.allclose(rot.T @ rot, np.eye(3), atol=atol)
+        and abs(np.linalg.det(rot) - 1.0) < atol
+        and np.allclose(pose[3], [0, 0, 0, 1], atol=atol)
+    )
+
+
+def pixel_grid(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel-centre coordinates (u, v), each [H, W] float64; pixel (0, 0) has its centre at (0, 0)."""
+    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
+    return u, v
+
+
+def backproject(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """Camera-frame points [N, 3] (metres) of pixels with depth > 0 (and inside ``mask``)."""
+    valid = depth_m > 0
+    if mask is not None:
+        valid &= mask.astype(bool)
+    v, u = np.nonzero(valid)
+    z = depth_m[v, u].astype(np.float64)
+    x = (u - K[0, 2]) * z / K[0, 0]
+    y = (v - K[1, 2]) * z / K[1, 1]
+    return np.stack([x, y, z], axis=1)
+
+
+def project(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Pixel coordinates [N, 2] (u, v) of camera-frame points [N, 3] with z > 0."""
+    z = points_cam[:, 2]
+    u = K[0, 0] * points_cam[:, 0] / z + K[0, 2]
+    v = K[1, 1] * points_cam[:, 1] / z + K[1, 2]
+    return np.stack([u, v], axis=1)
+
+
+def canonical_first_pose(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """The object frame of DESIGN §1: T_0 = [I | centroid of frame 0's masked 3D points]."""
+    points = backproject(depth_m, K, mask)
+    if len(points) == 0:
+        raise ValueError("first-frame mask has no pixel with valid depth")
+    return make_pose(np.eye(3), points.mean(axis=0))

@@ -1,0 +1,277 @@
+"""Reader for the BundleSDF / YCBInEOAT / FoundationPose sequence layout (DESIGN §2).
+
+    seq/rgb/<id>.png|jpg        8-bit RGB
+    seq/depth/<id>.png          uint16 millimetres, 0 = invalid
+    seq/masks/<id>.png          uint8, >0 = object (frame 0 required)
+    seq/cam_K.txt               3x3 intrinsics
+    seq/annotated_poses/<id>.txt  optional GT ob_in_cam 4x4
+    seq/gt_mesh.ply             optional GT mesh (GT object frame)
+
+``open_sequence`` validates everything once, up front, and raises a ``SequenceError`` listing one
+problem per line; plausible-but-suspicious inputs (depth that looks like metres or 1/10 mm) become
+``warnings`` instead.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from gtr.errors import Problem, SequenceError
+
+RGB_SUFFIXES = (".png", ".jpg", ".jpeg")
+DEPTH_SCALE_MM = 1000.0  # depth PNG units per metre
+# A median valid depth outside this range (in stored units) suggests wrong units:
+# below it the file is probably in metres or centimetres, above it probably in 1/10 mm.
+PLAUSIBLE_MEDIAN_MM = (100.0, 8000.0)
+
+
+@dataclass
+class Sequence:
+    """A validated input sequence. Images are read lazily, frame by frame."""
+
+    root: Path
+    frame_ids: list[str]
+    K: np.ndarray  # [3, 3] float64
+    height: int
+    width: int
+    rgb_paths: list[Path]
+    depth_paths: list[Path]
+    mask_paths: list[Path | None]
+    gt_pose_paths: list[Path | None]
+    gt_mesh_path: Path | None
+    warnings: list[Problem] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.frame_ids)
+
+    def rgb(self, index: int) -> np.ndarray:
+        """[H, W, 3] uint8 RGB."""
+        image = cv2.imread(str(self.rgb_paths[index]), cv2.IMREAD_COLOR)
+        return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+    def depth_mm(self, index: int) -> np.ndarray:
+        """[H, W] uint16 millimetres, 0 = invalid."""
+        return cv2.imread(str(self.depth_paths[index]), cv2.IMREAD_UNCHANGED)
+
+    def depth_m(self, index: int) -> np.ndarray:
+        """[H, W] float32 metres, 0 = invalid."""
+        return self.depth_mm(index).astype(np.float32) / DEPTH_SCALE_MM
+
+    def mask(self, index: int) -> np.ndarray | None:
+        """[H, W] bool object mask, or None where the frame has no mask file."""
+        path = self.mask_paths[index]
+        if path is None:
+            return None
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if image.ndim == 3:
+            image = image.max(axis=2)
+        return image > 0
+
+    @property
+    def has_gt_poses(self) -> bool:
+        return all(p is not None for p in self.gt_pose_paths)
+
+    def gt_pose(self, index: int) -> np.ndarray | None:
+        path = self.gt_pose_paths[index]
+        return None if path is None else np.loadtxt(path).reshape(4, 4)
+
+    def gt_poses(self) -> np.ndarray | None:
+        """[N, 4, 4] GT ob_in_cam when every frame has one, else None."""
+        if not self.has_gt_poses:
+            return None
+        return np.stack([self.gt_pose(i) for i in range(len(self))])
+
+
+def _read_image(path: Path, problems: list[Problem]) -> np.ndarray | None:
+    """Decode an image with its stored bit depth; report unreadable files."""
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        problems.append(Problem(path, f"cannot be read ({exc.strerror})"))
+        return None
+    if size == 0:
+        problems.append(Problem(path, "is an empty file"))
+        return None
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        with open(path, "rb") as handle:
+            head = handle.read(8)
+            handle.seek(max(0, size - 12))
+            tail = handle.read()
+        if head == b"\x89PNG\r\n\x1a\n" and b"IEND" not in tail:
+            problems.append(Problem(path, "is a truncated PNG (no IEND chunk); re-export the frame"))
+        else:
+            problems.append(Problem(path, "cannot be decoded as an image (unreadable or corrupt)"))
+    return image
+
+
+def read_intrinsics(path: Path) -> np.ndarray:
+    """Parse ``cam_K.txt``; raise SequenceError if it is not a finite 3x3 matrix with fx, fy > 0."""
+    if not path.is_file():
+        raise SequenceError([Problem(path, "missing camera intrinsics file (expected a 3x3 matrix)")])
+    try:
+        values = np.array(path.read_text().split(), dtype=np.float64)
+    except ValueError:
+        raise SequenceError([Problem(path, "camera intrinsics contain a non-numeric value")]) from None
+    if values.size != 9:
+        raise SequenceError([Problem(path, f"camera intrinsics must be 3x3 (9 numbers), got {values.size}")])
+    K = values.reshape(3, 3)
+    if not np.all(np.isfinite(K)):
+        raise SequenceError([Problem(path, "camera intrinsics contain a non-finite value (nan or inf)")])
+    if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]):
+        raise SequenceError([Problem(path, "camera intrinsics must have fx, fy > 0 and last row 0 0 1")])
+    return K
+
+
+def _stems(folder: Path, suffixes: tuple[str, ...]) -> dict[str, Path]:
+    return {p.stem: p for p in sorted(folder.iterdir()) if p.suffix.lower() in suffixes and p.is_file()}
+
+
+def open_sequence(root: str | Path, check_images: bool = True) -> Sequence:
+    """Validate a sequence folder and return a lazily-reading ``Sequence``.
+
+    With ``check_images`` every image is decoded once to catch corrupt files and size mismatches;
+    all problems are collected and raised together as one ``SequenceError``.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise SequenceError([Problem(root, "sequence folder does not exist")])
+    problems: list[Problem] = []
+    warnings: list[Problem] = []
+    for sub in ("rgb", "depth", "masks"):
+        if not (root / sub).is_dir():
+            problems.append(Problem(root / sub, "missing folder"))
+    if problems:
+        raise SequenceError(problems)
+
+    rgb = _stems(root / "rgb", RGB_SUFFIXES)
+    depth = _stems(root / "depth", (".png",))
+    masks = _stems(root / "masks", (".png", ".jpg"))
+    if not rgb:
+        raise SequenceError([Problem(root / "rgb", "contains no .png or .jpg frame")])
+    frame_ids = sorted(rgb)
+    for fid in frame_ids:
+        if fid not in depth:
+            problems.append(Problem(rgb[fid], f"has no depth image (expected depth/{fid}.png)"))
+    K = None
+    try:
+        K = read_intrinsics(root / "cam_K.txt")
+    except SequenceError as exc:
+        problems.extend(exc.problems)
+    first = frame_ids[0]
+    if first not in masks:
+        problems.append(Problem(root / "masks" / f"{first}.png", "missing first-frame mask (frame 0 needs one)"))
+
+    height = width = 0
+    if check_images and not problems:
+        height, width, image_problems, warnings = _check_images(frame_ids, rgb, depth, masks)
+        problems.extend(image_problems)
+    if problems:
+        raise SequenceError(problems)
+    if not check_images:
+        probe = cv2.imread(str(depth[first]), cv2.IMREAD_UNCHANGED)
+        height, width = probe.shape[:2]
+
+    poses_dir = root / "annotated_poses"
+    gt_pose_paths: list[Path | None] = [None] * len(frame_ids)
+    if poses_dir.is_dir():
+        for i, fid in enumerate(frame_ids):
+            path = poses_dir / f"{fid}.txt"
+            if path.is_file():
+                gt_pose_paths[i] = path
+                _check_pose_file(path, problems)
+    if problems:
+        raise SequenceError(problems)
+    mesh = root / "gt_mesh.ply"
+    return Sequence(
+        root=root,
+        frame_ids=frame_ids,
+        K=K,
+        height=height,
+        width=width,
+        rgb_paths=[rgb[f] for f in frame_ids],
+        depth_paths=[depth[f] for f in frame_ids],
+        mask_paths=[masks.get(f) for f in frame_ids],
+        gt_pose_paths=gt_pose_paths,
+        gt_mesh_path=mesh if mesh.is_file() else None,
+        warnings=warnings,
+    )
+
+
+def _check_pose_file(path: Path, problems: list[Problem]) -> None:
+    from gtr.geometry import is_rigid
+
+    try:
+        pose = np.loadtxt(path)
+    except ValueError:
+        problems.append(Problem(path, "pose file contains a non-numeric value"))
+        return
+    if pose.size != 16:
+        problems.append(Problem(path, f"pose must be a 4x4 matrix (16 numbers), got {pose.size}"))
+    elif not is_rigid(pose.reshape(4, 4), atol=1e-4):
+        problems.append(Problem(path, "pose is not a finite rigid 4x4 transform"))
+
+
+def _check_images(
+    frame_ids: list[str], rgb: dict[str, Path], depth: dict[str, Path], masks: dict[str, Path]
+) -> tuple[int, int, list[Problem], list[Problem]]:
+    problems: list[Problem] = []
+    medians: list[float] = []
+    size: tuple[int, int] | None = None
+    size_source: Path | None = None
+    for index, fid in enumerate(frame_ids):
+        color = _read_image(rgb[fid], problems)
+        if color is not None:
+            if color.dtype != np.uint8:
+                problems.append(Problem(rgb[fid], f"RGB must be 8-bit, got {color.dtype}"))
+            if size is None:
+                size, size_source = color.shape[:2], rgb[fid]
+            elif color.shape[:2] != size:
+                problems.append(
+                    Problem(rgb[fid], f"size {color.shape[1]}x{color.shape[0]} differs from "
+                            f"{size[1]}x{size[0]} of {size_source.name}")
+                )
+        dep = _read_image(depth[fid], problems)
+        if dep is not None:
+            if dep.ndim != 2 or dep.dtype != np.uint16:
+                kind = f"{dep.dtype} with {1 if dep.ndim == 2 else dep.shape[2]} channel(s)"
+                problems.append(Problem(depth[fid], f"depth must be single-channel 16-bit (uint16 mm), got {kind}"))
+            elif color is not None and dep.shape[:2] != color.shape[:2]:
+                problems.append(
+                    Problem(depth[fid], f"depth size {dep.shape[1]}x{dep.shape[0]} does not match "
+                            f"rgb size {color.shape[1]}x{color.shape[0]}")
+                )
+            else:
+                valid = dep[dep > 0]
+                if valid.size:
+                    medians.append(float(np.median(valid)))
+        if fid in masks:
+            mask = _read_image(masks[fid], problems)
+            if mask is not None:
+                if color is not None and mask.shape[:2] != color.shape[:2]:
+                    problems.append(
+                        Problem(masks[fid], f"mask size {mask.shape[1]}x{mask.shape[0]} does not match "
+                                f"rgb size {color.shape[1]}x{color.shape[0]}")
+                    )
+                elif index == 0 and not np.any(mask > 0):
+                    problems.append(Problem(masks[fid], "first-frame mask is empty (no pixel > 0)"))
+                elif index == 0 and dep is not None and dep.shape == mask.shape[:2]:
+                    inside = mask.max(axis=2) if mask.ndim == 3 else mask
+                    if not np.any(dep[inside > 0] > 0):
+                        problems.append(Problem(masks[fid], "first-frame mask has no pixel with valid depth"))
+    warnings: list[Problem] = []
+    if medians:
+        median = float(np.median(medians))
+        low, high = PLAUSIBLE_MEDIAN_MM
+        if median < low:
+            warnings.append(Problem(depth[frame_ids[0]].parent, f"median depth value {median:.0f} looks like "
+                                    "metres or centimetres, not millimetres (expected uint16 mm)"))
+        elif median > high:
+            warnings.append(Problem(depth[frame_ids[0]].parent, f"median depth value {median:.0f} is over "
+                                    f"{high / 1000:.0f} m; it looks like 1/10 mm, not millimetres"))
+    height, width = size if size else (0, 0)
+    return height, width, problems, warnings

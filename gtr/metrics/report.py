@@ -1,0 +1,74 @@
+"""Evaluate a run folder against a sequence's ground truth and write ``metrics.json``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from gtr.errors import GtrError, Problem
+from gtr.geometry import backproject, invert_pose, transform_points
+from gtr.io.sequence import Sequence, open_sequence
+from gtr.metrics.pose import evaluate_poses
+from gtr.metrics.shape import evaluate_shape, sample_surface
+
+MODEL_POINTS = 2000
+
+
+def read_pose_folder(folder: Path, frame_ids: list[str]) -> np.ndarray:
+    """[N, 4, 4] poses from ``folder/<id>.txt``; NaN where a frame's file is missing."""
+    poses = np.full((len(frame_ids), 4, 4), np.nan)
+    for i, fid in enumerate(frame_ids):
+        path = folder / f"{fid}.txt"
+        if path.is_file():
+            try:
+                poses[i] = np.loadtxt(path).reshape(4, 4)
+            except ValueError:
+                raise GtrError([Problem(path, "is not a 4x4 pose matrix")]) from None
+    return poses
+
+
+def write_pose_folder(folder: Path, frame_ids: list[str], poses: np.ndarray) -> None:
+    """Write one ``<id>.txt`` 4x4 pose per frame."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for fid, pose in zip(frame_ids, poses):
+        np.savetxt(folder / f"{fid}.txt", pose, fmt="%.10f")
+
+
+def model_points(seq: Sequence, gt_mesh: trimesh.Trimesh | None) -> np.ndarray:
+    """GT-object-frame points for ADD/ADD-S: GT mesh samples, else frame 0's masked depth in the GT frame."""
+    if gt_mesh is not None:
+        return sample_surface(gt_mesh, MODEL_POINTS, seed=0)
+    cam_points = backproject(seq.depth_m(0), seq.K, seq.mask(0))
+    rng = np.random.default_rng(0)
+    cam_points = cam_points[rng.choice(len(cam_points), min(MODEL_POINTS, len(cam_points)), replace=False)]
+    return transform_points(invert_pose(seq.gt_pose(0)), cam_points)
+
+
+def evaluate_run(run_dir: str | Path, sequence: str | Path, write: bool = True) -> dict:
+    """Pose metrics (and shape metrics when both meshes exist) of ``run_dir`` against ``sequence``."""
+    run_dir = Path(run_dir)
+    seq = open_sequence(sequence, check_images=False)
+    gt = seq.gt_poses()
+    if gt is None:
+        raise GtrError([Problem(seq.root / "annotated_poses", "ground-truth poses missing for some or all frames")])
+    pose_dir = run_dir / "ob_in_cam"
+    if not pose_dir.is_dir():
+        raise GtrError([Problem(pose_dir, "missing folder of predicted poses")])
+    pred = read_pose_folder(pose_dir, seq.frame_ids)
+    gt_mesh = trimesh.load(seq.gt_mesh_path, force="mesh") if seq.gt_mesh_path else None
+    metrics: dict = {"sequence": str(seq.root), "frames": len(seq)}
+    poses = evaluate_poses(pred, gt, model_points(seq, gt_mesh))
+    metrics.update(poses.summary())
+    mesh_path = run_dir / "mesh.ply"
+    if gt_mesh is not None and mesh_path.is_file():
+        mesh = trimesh.load(mesh_path, force="mesh")
+        # Prediction object frame -> GT object frame, through frame 0: x_gt = G_0⁻¹ · P_0 · x_pred.
+        mesh.apply_transform(invert_pose(gt[0]) @ pred[0])
+        metrics.update(evaluate_shape(mesh, gt_mesh).summary())
+    metrics["per_frame"] = poses.per_frame
+    if write:
+        (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    return metrics

@@ -1,0 +1,264 @@
+"""The run store: one zarr v3 group per run holding the input frames and everything computed from them.
+
+Layout (every per-frame array is chunked one frame per chunk, so results are written as they are
+produced and a killed run loses at most the frame in flight):
+
+    run.zarr/
+      attrs: schema_version, frame_ids, height, width, source, stages {name: "done"}
+      K                       [3, 3] float64
+      frames/rgb              [N, H, W, 3] uint8
+      frames/depth            [N, H, W] uint16 millimetres
+      frames/mask             [N, H, W] uint8 (0/1)
+      frames/has_mask         [N] bool    (False: the frame came without a mask)
+      gt/ob_in_cam            [N, 4, 4] float64 (optional)
+      results/ob_in_cam       [N, 4, 4] float64 (NaN until written)
+      results/keyframe        [N] bool
+      results/appearance_complexity, results/geometric_complexity   [N] float32 (NaN = not measured)
+      results/flags           [N] int32 bit field (meaning defined by the tracker)
+      results/timings_ms/<stage>  [N] float32, created on first use
+      progress/<stage>        [N] bool: the resume markers, written last for each frame
+
+A frame counts as done for a stage only once its marker is set, after its data; re-opening a
+half-finished run reports which frames and stages are done so that work resumes instead of restarting.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import zarr
+import zarr.codecs
+
+from gtr.errors import GtrError, Problem
+
+SCHEMA_VERSION = 1
+FRAME_STAGES = ("ingest", "track")
+_FAST = (zarr.codecs.ZstdCodec(level=1),)
+
+
+class StoreError(GtrError):
+    """The store is missing, of another schema version, or belongs to another sequence."""
+
+
+@dataclass
+class FrameResult:
+    """Per-frame tracker output. ``ob_in_cam`` is 4x4 float64 object-in-camera (metres)."""
+
+    ob_in_cam: np.ndarray
+    keyframe: bool = False
+    appearance_complexity: float = float("nan")
+    geometric_complexity: float = float("nan")
+    flags: int = 0
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class RunStatus:
+    """What a store holds: frames done per per-frame stage and the whole-run stages finished."""
+
+    n_frames: int
+    frames_done: dict[str, int]
+    first_missing: dict[str, int | None]
+    stages_done: list[str]
+
+    def complete(self, stage: str) -> bool:
+        """True when every frame is done for the per-frame ``stage``, or the whole-run ``stage`` is done."""
+        if stage in self.first_missing:
+            return self.first_missing[stage] is None
+        return stage in self.stages_done
+
+    def summary(self) -> str:
+        parts = [f"{stage} {count}/{self.n_frames} frames" for stage, count in self.frames_done.items()]
+        return ", ".join(parts + [f"{stage} done" for stage in self.stages_done])
+
+
+class RunStore:
+    """Read/write access to one run's zarr group. Create with ``create``, re-open with ``open``."""
+
+    def __init__(self, path: Path, group: zarr.Group):
+        self.path = path
+        self.group = group
+
+    # ------------------------------------------------------------------------------ lifecycle
+    @classmethod
+    def create(cls, path: str | Path, frame_ids: list[str], height: int, width: int, K: np.ndarray,
+               gt_ob_in_cam: np.ndarray | None = None, source: str = "") -> "RunStore":
+        """Create a new, empty store for ``len(frame_ids)`` frames of ``height`` x ``width``."""
+        path = Path(path)
+        n = len(frame_ids)
+        group = zarr.open_group(path, mode="w", zarr_format=3)
+        group.attrs.update({"schema_version": SCHEMA_VERSION, "frame_ids": list(frame_ids),
+                            "height": int(height), "width": int(width), "source": str(source), "stages": {}})
+        group.create_array("K", data=np.asarray(K, np.float64))
+        frames = group.create_group("frames")
+        frames.create_array("rgb", shape=(n, height, width, 3), chunks=(1, height, width, 3), dtype="uint8",
+                            compressors=_FAST, fill_value=0)
+        frames.create_array("depth", shape=(n, height, width), chunks=(1, height, width), dtype="uint16",
+                            compressors=_FAST, fill_value=0)
+        frames.create_array("mask", shape=(n, height, width), chunks=(1, height, width), dtype="uint8",
+                            compressors=_FAST, fill_value=0)
+        frames.create_array("has_mask", shape=(n,), chunks=(1,), dtype="bool", fill_value=False)
+        if gt_ob_in_cam is not None:
+            group.create_group("gt").create_array("ob_in_cam", data=np.asarray(gt_ob_in_cam, np.float64),
+                                                  chunks=(1, 4, 4))
+        results = group.create_group("results")
+        results.create_array("ob_in_cam", shape=(n, 4, 4), chunks=(1, 4, 4), dtype="float64", fill_value=np.nan)
+        results.create_array("keyframe", shape=(n,), chunks=(1,), dtype="bool", fill_value=False)
+        for name in ("appearance_complexity", "geometric_complexity"):
+            results.create_array(name, shape=(n,), chunks=(1,), dtype="float32", fill_value=np.nan)
+        results.create_array("flags", shape=(n,), chunks=(1,), dtype="int32", fill_value=0)
+        results.create_group("timings_ms")
+        progress = group.create_group("progress")
+        for stage in FRAME_STAGES:
+            progress.create_array(stage, shape=(n,), chunks=(1,), dtype="bool", fill_value=False)
+        return cls(path, group)
+
+    @classmethod
+    def open(cls, path: str | Path, mode: str = "r+") -> "RunStore":
+        """Open an existing store; raise StoreError if it is missing or of another schema version."""
+        path = Path(path)
+        if not (path / "zarr.json").is_file():
+            raise StoreError([Problem(path, "no run store here (missing zarr.json)")])
+        group = zarr.open_group(path, mode=mode, zarr_format=3)
+        version = group.attrs.get("schema_version")
+        if version != SCHEMA_VERSION:
+            raise StoreError([Problem(path, f"store schema version {version} is not the supported "
+                                            f"{SCHEMA_VERSION}; re-run into a new output folder")])
+        return cls(path, group)
+
+    @classmethod
+    def open_or_create(cls, path: str | Path, frame_ids: list[str], height: int, width: int, K: np.ndarray,
+                       gt_ob_in_cam: np.ndarray | None = None, source: str = "") -> "RunStore":
+        """Re-open a store of the same sequence (to resume), or create it when absent."""
+        path = Path(path)
+        if not (path / "zarr.json").is_file():
+            return cls.create(path, frame_ids, height, width, K, gt_ob_in_cam, source)
+        store = cls.open(path)
+        if store.frame_ids != list(frame_ids) or (store.height, store.width) != (height, width) \
+                or not np.allclose(store.K, K):
+            raise StoreError([Problem(path, "store holds another sequence (frames, size or K differ); "
+                                            "choose a new output folder")])
+        return store
+
+    # ------------------------------------------------------------------------------ metadata
+    @property
+    def frame_ids(self) -> list[str]:
+        return list(self.group.attrs["frame_ids"])
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.group.attrs["frame_ids"])
+
+    @property
+    def height(self) -> int:
+        return int(self.group.attrs["height"])
+
+    @property
+    def width(self) -> int:
+        return int(self.group.attrs["width"])
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.asarray(self.group["K"][...])
+
+    @property
+    def source(self) -> str:
+        return str(self.group.attrs.get("source", ""))
+
+    def gt_poses(self) -> np.ndarray | None:
+        """[N, 4, 4] GT ob_in_cam, or None."""
+        return np.asarray(self.group["gt/ob_in_cam"][...]) if "gt" in self.group else None
+
+    # ------------------------------------------------------------------------------ frames
+    def write_frame(self, index: int, rgb: np.ndarray, depth_mm: np.ndarray, mask: np.ndarray | None) -> None:
+        """Store one input frame, then set its ``ingest`` marker."""
+        frames = self.group["frames"]
+        frames["rgb"][index] = rgb
+        frames["depth"][index] = depth_mm
+        if mask is not None:
+            frames["mask"][index] = mask.astype(np.uint8)
+        frames["has_mask"][index] = mask is not None
+        self.mark_frame_done("ingest", index)
+
+    def rgb(self, index: int) -> np.ndarray:
+        """[H, W, 3] uint8 RGB."""
+        return np.asarray(self.group["frames/rgb"][index])
+
+    def depth_m(self, index: int) -> np.ndarray:
+        """[H, W] float32 metres (0 = invalid)."""
+        return np.asarray(self.group["frames/depth"][index]).astype(np.float32) / 1000.0
+
+    def mask(self, index: int) -> np.ndarray | None:
+        """[H, W] bool, or None where the input frame had no mask."""
+        if not bool(self.group["frames/has_mask"][index]):
+            return None
+        return np.asarray(self.group["frames/mask"][index]).astype(bool)
+
+    # ------------------------------------------------------------------------------ results
+    def write_result(self, index: int, result: FrameResult) -> None:
+        """Store one frame's tracking result, then set its ``track`` marker."""
+        results = self.group["results"]
+        results["ob_in_cam"][index] = np.asarray(result.ob_in_cam, np.float64)
+        results["keyframe"][index] = bool(result.keyframe)
+        results["appearance_complexity"][index] = result.appearance_complexity
+        results["geometric_complexity"][index] = result.geometric_complexity
+        results["flags"][index] = int(result.flags)
+        timings = results["timings_ms"]
+        for stage, value in result.timings_ms.items():
+            if stage not in timings:
+                timings.create_array(stage, shape=(self.n_frames,), chunks=(1,), dtype="float32", fill_value=np.nan)
+            timings[stage][index] = value
+        self.mark_frame_done("track", index)
+
+    def result(self, index: int) -> FrameResult | None:
+        """The stored result of frame ``index``, or None if it is not done."""
+        if not bool(self.group["progress/track"][index]):
+            return None
+        results = self.group["results"]
+        timings = results["timings_ms"]
+        return FrameResult(
+            ob_in_cam=np.asarray(results["ob_in_cam"][index]),
+            keyframe=bool(results["keyframe"][index]),
+            appearance_complexity=float(results["appearance_complexity"][index]),
+            geometric_complexity=float(results["geometric_complexity"][index]),
+            flags=int(results["flags"][index]),
+            timings_ms={name: float(timings[name][index]) for name, _ in timings.arrays()},
+        )
+
+    def poses(self) -> np.ndarray:
+        """[N, 4, 4] stored ob_in_cam (NaN where not yet tracked)."""
+        return np.asarray(self.group["results/ob_in_cam"][...])
+
+    def keyframes(self) -> np.ndarray:
+        """Indices of frames flagged as keyframes."""
+        return np.flatnonzero(np.asarray(self.group["results/keyframe"][...]))
+
+    # ------------------------------------------------------------------------------ progress
+    def mark_frame_done(self, stage: str, index: int) -> None:
+        self.group["progress"][stage][index] = True
+
+    def frames_done(self, stage: str) -> np.ndarray:
+        """[N] bool resume markers of a per-frame stage."""
+        return np.asarray(self.group["progress"][stage][...])
+
+    def first_missing(self, stage: str) -> int | None:
+        """First frame whose ``stage`` marker is unset, or None when every frame is done."""
+        missing = np.flatnonzero(~self.frames_done(stage))
+        return int(missing[0]) if missing.size else None
+
+    def mark_stage_done(self, stage: str, info: dict | None = None) -> None:
+        """Record that a whole-run stage (e.g. ``recon``) finished."""
+        stages = dict(self.group.attrs.get("stages", {}))
+        stages[stage] = info or {}
+        self.group.attrs["stages"] = stages
+
+    def stage_done(self, stage: str) -> bool:
+        return stage in self.group.attrs.get("stages", {})
+
+    def status(self) -> RunStatus:
+        """Frames done and first missing frame per per-frame stage, and the finished whole-run stages."""
+        counts = {stage: int(self.frames_done(stage).sum()) for stage in FRAME_STAGES}
+        first = {stage: self.first_missing(stage) for stage in FRAME_STAGES}
+        return RunStatus(self.n_frames, counts, first, sorted(self.group.attrs.get("stages", {})))

@@ -1,0 +1,92 @@
+"""Console script ``gtr``: Hydra runs by default, plus a few plain subcommands.
+
+    gtr input=SEQ output=OUT [overrides...]     track and reconstruct (Hydra; -m for sweeps)
+    gtr demo [overrides...]                     same, on a generated synthetic sequence (input=demo)
+    gtr synth --object can --frames 120 --noise real --out DIR
+    gtr eval RUN_DIR SEQ_DIR                    metrics.json of a run against a sequence's GT
+    gtr convert kinect SRC DST                  slambook-style Kinect folder -> sequence layout
+    gtr status RUN_DIR                          what the run store holds (for resuming)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from gtr.errors import GtrError
+
+SUBCOMMANDS = ("synth", "eval", "convert", "status")
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="gtr", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    synth = sub.add_parser("synth", help="generate a synthetic benchmark sequence")
+    synth.add_argument("--object", default="box", help="box|can|bottle|spray|drill|dino|ycb:NAME")
+    synth.add_argument("--frames", type=int, default=120)
+    synth.add_argument("--seed", type=int, default=0)
+    synth.add_argument("--noise", choices=("none", "real"), default="none")
+    synth.add_argument("--width", type=int, default=640)
+    synth.add_argument("--height", type=int, default=480)
+    synth.add_argument("--ycb-dir", default="../shared/data/ycb")
+    synth.add_argument("--out", required=True, type=Path)
+    ev = sub.add_parser("eval", help="evaluate a run folder against a sequence with ground truth")
+    ev.add_argument("run_dir", type=Path)
+    ev.add_argument("sequence", type=Path)
+    conv = sub.add_parser("convert", help="convert other layouts into the gtr sequence layout")
+    conv.add_argument("kind", choices=("kinect",))
+    conv.add_argument("src", type=Path)
+    conv.add_argument("dst", type=Path)
+    status = sub.add_parser("status", help="show what a run store holds")
+    status.add_argument("run_dir", type=Path)
+    return parser
+
+
+def _subcommand(argv: list[str]) -> int:
+    args = _parser().parse_args(argv)
+    if args.command == "synth":
+        from gtr.synth.generate import SynthSpec, generate_sequence
+
+        spec = SynthSpec(object=args.object, frames=args.frames, seed=args.seed, noise=args.noise,
+                         width=args.width, height=args.height, ycb_dir=args.ycb_dir)
+        out = generate_sequence(spec, args.out)
+        print(f"wrote {spec.frames} frames of {spec.object} (noise={spec.noise}) to {out}")
+    elif args.command == "eval":
+        from gtr.metrics.report import evaluate_run
+
+        metrics = evaluate_run(args.run_dir, args.sequence)
+        print(json.dumps({k: v for k, v in metrics.items() if k != "per_frame"}, indent=2))
+    elif args.command == "convert":
+        from gtr.io.kinect import convert_kinect_folder
+
+        out = convert_kinect_folder(args.src, args.dst)
+        print(f"wrote sequence to {out}")
+    elif args.command == "status":
+        from storage.store import RunStore
+
+        store = RunStore.open(args.run_dir / "run.zarr" if (args.run_dir / "run.zarr").exists() else args.run_dir,
+                              mode="r")
+        print(f"{store.path}: {store.status().summary()}")
+    return 0
+
+
+def main() -> None:
+    argv = sys.argv[1:]
+    if argv and argv[0] in SUBCOMMANDS:
+        try:
+            sys.exit(_subcommand(argv))
+        except GtrError as error:
+            from workflows.app import report_error
+
+            report_error(error)
+            sys.exit(2)
+        except (ValueError, FileNotFoundError) as error:
+            print(f"gtr: error: {error}", file=sys.stderr)
+            sys.exit(2)
+    if argv and argv[0] == "demo":
+        sys.argv = [sys.argv[0], "input=demo", *argv[1:]]
+    from workflows.app import hydra_main
+
+    hydra_main()
