@@ -24,6 +24,7 @@ from typing import Callable
 import manifold3d
 import numpy as np
 import trimesh
+import trimesh.exchange.obj
 
 from gtr.geometry import rotation_about
 from gtr.synth import textures as tx
@@ -147,7 +148,7 @@ def make_spray(rng: np.random.Generator) -> SynthObject:
     profile = [(0.0, -0.09), (0.03, -0.09), (0.03, 0.045), (0.027, 0.055), (0.02, 0.06),
                (0.02, 0.07), (0.017, 0.07), (0.017, 0.09), (0.0, 0.09)]
     body = _revolved(profile)
-    nozzle = _box((0.035, 0.014, 0.014), (0.018, 0.0, 0.083))
+    nozzle = _box((0.035, 0.014, 0.014), (0.018, 0.0, 0.081))
     hood = _box((0.02, 0.03, 0.012), (-0.008, 0.0, 0.094), rotation_about([0, 1, 0], 0.3))
     mesh = _to_trimesh(_union([body, nozzle, hood]))
     label = tx.print_texture(512, rng, n_shapes=30, n_words=8, base=(0.2, 0.45, 0.8))
@@ -235,8 +236,9 @@ def make_ycb(name: str, rng: np.random.Generator, data_dir: str | Path) -> Synth
     path = Path(data_dir) / name / "mesh.obj"
     if not path.is_file():
         raise FileNotFoundError(f"{path}: YCB mesh not found (set synth.ycb_dir to the folder holding {name}/)")
-    mesh = trimesh.load(path, force="mesh", process=True)
-    mesh = trimesh.Trimesh(vertices=mesh.vertices, faces=mesh.faces)  # drop UVs: colour comes from position
+    with open(path) as handle:  # geometry only: colour comes from position, not the (absent) texture
+        parts = trimesh.exchange.obj.load_obj(handle, skip_materials=True)["geometry"].values()
+    mesh = trimesh.util.concatenate([trimesh.Trimesh(p["vertices"], p["faces"]) for p in parts])
     mesh.merge_vertices()
     mesh.apply_translation(-mesh.bounds.mean(axis=0))
     texture = tx.print_texture(TEXTURE_SIZE, rng, n_shapes=80, n_words=20)

@@ -1,0 +1,94 @@
+"""End-to-end: the Hydra app through embedded Ray, resuming, sweeps, and the plain subcommands."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import trimesh
+import yaml
+
+from gtr.geometry import canonical_first_pose, invert_pose
+from gtr.io.sequence import open_sequence
+from gtr.metrics.report import evaluate_run, write_pose_folder
+from storage.store import RunStore
+from workflows.ingest import ingest_sequence
+
+GTR = str(Path(sys.executable).with_name("gtr"))
+TINY = ["synth.frames=5", "synth.width=160", "synth.height=120", "progress=false"]
+
+
+def run_gtr(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    proc = subprocess.run([GTR, *args], capture_output=True, text=True, timeout=300, cwd=cwd)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return proc
+
+
+def test_demo_run_writes_run_folder_and_resumes(tmp_path):
+    out = tmp_path / "run"
+    run_gtr("demo", f"output={out}", *TINY, cwd=tmp_path)
+    config = yaml.safe_load((out / ".hydra" / "config.yaml").read_text())
+    assert config["input"] == "demo" and config["synth"]["frames"] == 5
+    store = RunStore.open(out / "run.zarr", mode="r")
+    assert store.status().complete("ingest") and store.n_frames == 5
+    seq = open_sequence(out / "input")
+    np.testing.assert_array_equal(store.rgb(4), seq.rgb(4))
+    np.testing.assert_array_equal(store.mask(0), seq.mask(0))
+    np.testing.assert_allclose(store.gt_poses(), seq.gt_poses())
+    assert {"input_s", "validate_s", "ingest_s", "total_s"} <= set(json.loads((out / "timings.json").read_text()))
+    again = run_gtr("demo", f"output={out}", *TINY, cwd=tmp_path)
+    assert "demo input already generated" in again.stderr + again.stdout
+    assert "ingest: 0 frames written" in again.stderr + again.stdout
+
+
+def test_multirun_sweep(tmp_path):
+    run_gtr("-m", "input=demo", "synth.object=can,dino", *TINY, f"hydra.sweep.dir={tmp_path / 'sweep'}",
+            cwd=tmp_path)
+    for job, name in ((0, "can"), (1, "dino")):
+        info = json.loads((tmp_path / "sweep" / str(job) / "input" / "synth.json").read_text())
+        assert info["spec"]["object"] == name
+        assert RunStore.open(tmp_path / "sweep" / str(job) / "run.zarr", mode="r").status().complete("ingest")
+
+
+def test_ingest_resumes_a_partial_store(small_sequence, tmp_path):
+    seq = open_sequence(small_sequence)
+    store = RunStore.create(tmp_path / "run.zarr", seq.frame_ids, seq.height, seq.width, seq.K)
+    for i in range(3):
+        store.write_frame(i, seq.rgb(i), seq.depth_mm(i), seq.mask(i))
+    result = ingest_sequence(str(small_sequence), str(tmp_path / "run.zarr"), progress=False)
+    assert result["written"] == 3
+    np.testing.assert_array_equal(RunStore.open(tmp_path / "run.zarr").rgb(5), seq.rgb(5))
+
+
+def test_eval_of_gt_in_the_tracker_frame_scores_zero(small_sequence, tmp_path):
+    """A perfect run, expressed in gtr's own object frame (frame-0 centroid), scores zero error."""
+    seq = open_sequence(small_sequence)
+    gt = seq.gt_poses()
+    first = canonical_first_pose(seq.depth_m(0), seq.K, seq.mask(0))
+    obj_from_gt = invert_pose(first) @ gt[0]  # maps GT-object-frame points into gtr's object frame
+    pred = gt @ invert_pose(obj_from_gt)
+    run = tmp_path / "run"
+    write_pose_folder(run / "ob_in_cam", seq.frame_ids, pred)
+    mesh = trimesh.load(seq.gt_mesh_path, force="mesh")
+    mesh.apply_transform(obj_from_gt)
+    mesh.export(run / "mesh.ply")
+    metrics = evaluate_run(run, small_sequence)
+    assert metrics["R_err_deg"] < 1e-3 and metrics["T_err_mm"] < 1e-3
+    assert metrics["ADD_auc"] > 99.9 and metrics["CD_mm"] < 0.01 and metrics["F_score"] == 1.0
+    assert json.loads((run / "metrics.json").read_text())["CD_mm"] == metrics["CD_mm"]
+
+
+def test_synth_eval_status_subcommands(tmp_path):
+    run_gtr("synth", "--object", "bottle", "--frames", "3", "--width", "160", "--height", "120",
+            "--out", str(tmp_path / "seq"), cwd=tmp_path)
+    assert len(open_sequence(tmp_path / "seq")) == 3
+    bad = subprocess.run([GTR, "eval", str(tmp_path / "missing"), str(tmp_path / "seq")], capture_output=True,
+                         text=True, timeout=120)
+    assert bad.returncode == 2 and "missing folder of predicted poses" in bad.stderr and "Traceback" not in bad.stderr
+    store = RunStore.create(tmp_path / "r" / "run.zarr", ["0", "1"], 4, 4, np.eye(3))
+    store.write_frame(0, np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4), np.uint16), None)
+    status = run_gtr("status", str(tmp_path / "r"), cwd=tmp_path)
+    assert "ingest 1/2 frames" in status.stdout
