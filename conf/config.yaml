@@ -1,5 +1,8 @@
 # gtr — main configuration. Every stage is a config group (DESIGN §4); see README "Configuration".
 defaults:
+  - tracker: auto
+  - refine: icp
+  - recon: keyframe_tsdf
   - ray: local
   - synth: demo
   - _self_

@@ -14,7 +14,8 @@ produced and a killed run loses at most the frame in flight):
       results/ob_in_cam       [N, 4, 4] float64 (NaN until written)
       results/keyframe        [N] bool
       results/appearance_complexity, results/geometric_complexity   [N] float32 (NaN = not measured)
-      results/flags           [N] int32 bit field (meaning defined by the tracker)
+      results/flags           [N] int32 bit field (gtr.results.FLAG_*)
+      results/mask            [N, H, W] uint8: the mask the tracker used (given or propagated)
       results/timings_ms/<stage>  [N] float32, created on first use
       progress/<stage>        [N] bool: the resume markers, written last for each frame
 
@@ -24,7 +25,7 @@ half-finished run reports which frames and stages are done so that work resumes 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +33,7 @@ import zarr
 import zarr.codecs
 
 from gtr.errors import GtrError, Problem
+from gtr.results import FrameResult
 
 SCHEMA_VERSION = 1
 FRAME_STAGES = ("ingest", "track")
@@ -40,18 +42,6 @@ _FAST = (zarr.codecs.ZstdCodec(level=1),)
 
 class StoreError(GtrError):
     """The store is missing, of another schema version, or belongs to another sequence."""
-
-
-@dataclass
-class FrameResult:
-    """Per-frame tracker output. ``ob_in_cam`` is 4x4 float64 object-in-camera (metres)."""
-
-    ob_in_cam: np.ndarray
-    keyframe: bool = False
-    appearance_complexity: float = float("nan")
-    geometric_complexity: float = float("nan")
-    flags: int = 0
-    timings_ms: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass
@@ -109,6 +99,8 @@ class RunStore:
         for name in ("appearance_complexity", "geometric_complexity"):
             results.create_array(name, shape=(n,), chunks=(1,), dtype="float32", fill_value=np.nan)
         results.create_array("flags", shape=(n,), chunks=(1,), dtype="int32", fill_value=0)
+        results.create_array("mask", shape=(n, height, width), chunks=(1, height, width), dtype="uint8",
+                             compressors=_FAST, fill_value=0)
         results.create_group("timings_ms")
         progress = group.create_group("progress")
         for stage in FRAME_STAGES:
@@ -205,6 +197,8 @@ class RunStore:
         results["appearance_complexity"][index] = result.appearance_complexity
         results["geometric_complexity"][index] = result.geometric_complexity
         results["flags"][index] = int(result.flags)
+        if result.mask is not None:
+            results["mask"][index] = result.mask.astype(np.uint8)
         timings = results["timings_ms"]
         for stage, value in result.timings_ms.items():
             if stage not in timings:
@@ -225,6 +219,7 @@ class RunStore:
             geometric_complexity=float(results["geometric_complexity"][index]),
             flags=int(results["flags"][index]),
             timings_ms={name: float(timings[name][index]) for name, _ in timings.arrays()},
+            mask=np.asarray(results["mask"][index]).astype(bool),
         )
 
     def poses(self) -> np.ndarray:

@@ -1,8 +1,9 @@
-"""The main job: resolve the input, validate it, ingest it into the run store, evaluate what exists.
+"""The main job: input -> validate -> ingest (Ray task) -> track (Ray actor) -> outputs -> mesh (Ray task)
+-> evaluate.
 
-Stages so far: ``input`` (generate the demo sequence when input=demo) -> ``validate`` -> ``ingest``
-(a Ray task writing run.zarr) -> ``evaluate`` (metrics.json, only once poses exist). The online
-tracker and the offline reconstruction are separate issues and not part of this pipeline yet.
+Every stage reads from and writes to the run store / run folder, so running the same command again
+resumes: ingested frames are not re-read, tracked frames are not re-tracked, a finished mesh is kept.
+The 3DGS route (issues 4 and 6) and loop closure (issue 5) are not part of this pipeline yet.
 """
 
 from __future__ import annotations
@@ -13,13 +14,16 @@ import time
 from pathlib import Path
 
 import ray
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from gtr.io.sequence import open_sequence
 from gtr.synth.generate import SynthSpec, generate_sequence
 from storage.store import RunStore
+from gtr.metrics.report import evaluate_run
 from workflows.ingest import ingest_sequence
-from workflows.runtime import ensure_ray, remote_options
+from workflows.outputs import fuse_keyframe_mesh, write_pose_outputs
+from workflows.runtime import actor_options, ensure_ray, remote_options
+from workflows.track import TrackingActor, tracker_config
 
 log = logging.getLogger("gtr")
 
@@ -72,11 +76,43 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
     timings["ingest_s"] = time.perf_counter() - mark
     log.info("ingest: %d frames written; store: %s", result["written"], result["status"])
 
-    store = RunStore.open(store_path, mode="r")
-    status = store.status()
-    if not status.complete("track"):
-        log.warning("tracking is not implemented yet: run.zarr holds the frames, no poses are written "
-                    "(see README, 'Status')")
+    mark = time.perf_counter()
+    config = tracker_config(_plain(cfg.tracker), _plain(cfg.refine))
+    actor = ray.remote(**actor_options(cfg.ray))(TrackingActor).remote(str(store_path), vars(config))
+    tracked = ray.get(actor.run.remote(bool(cfg.progress)))
+    ray.kill(actor)
+    timings["track_s"] = time.perf_counter() - mark
+    if tracked["resumed_at"] is not None:
+        log.info("tracking resumed at frame %d", tracked["resumed_at"])
+    summary = write_pose_outputs(str(store_path), str(out_dir))
+    if tracked["tracked"]:
+        timings["track_fps"] = tracked["tracked"] / timings["track_s"]
+    log.info("tracked %d frames (%.1f s), %d keyframes, flags %s", tracked["tracked"], timings["track_s"],
+             summary["keyframes"], summary["flags"] or "none")
+
+    mark = time.perf_counter()
+    store = RunStore.open(store_path)
+    mesh_path = out_dir / "mesh.ply"
+    if not (store.stage_done("recon") and mesh_path.is_file()):
+        fuse = ray.remote(**remote_options(cfg.ray))(fuse_keyframe_mesh)
+        mesh_info = ray.get(fuse.remote(str(store_path), str(mesh_path), _plain(cfg.recon)))
+        store.mark_stage_done("recon", mesh_info)
+        log.info("mesh: %d vertices -> %s", mesh_info["vertices"], mesh_path)
+    timings["recon_s"] = time.perf_counter() - mark
+
+    if seq.has_gt_poses:
+        mark = time.perf_counter()
+        metrics = evaluate_run(out_dir, seq.root)
+        timings["eval_s"] = time.perf_counter() - mark
+        shape = f", CD {metrics['CD_mm']:.2f} mm, F {metrics['F_score']:.3f}" if "CD_mm" in metrics else ""
+        log.info("metrics: R_err %.2f deg, T_err %.2f mm, ADD-S AUC %.1f%s", metrics["R_err_deg"],
+                 metrics["T_err_mm"], metrics["ADDS_auc"], shape)
     timings["total_s"] = time.perf_counter() - start
-    (out_dir / "timings.json").write_text(json.dumps({k: round(v, 3) for k, v in timings.items()}, indent=2))
+    report = {"stages_s": {k: round(v, 3) for k, v in timings.items()}, "tracker_median_ms": summary["median_ms"],
+              "keyframes": summary["keyframes"], "flags": summary["flags"]}
+    (out_dir / "timings.json").write_text(json.dumps(report, indent=2))
     return timings
+
+
+def _plain(node) -> dict:
+    return dict(OmegaConf.to_container(node, resolve=True))

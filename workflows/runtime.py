@@ -28,3 +28,8 @@ def ensure_ray(ray_cfg: DictConfig) -> None:
 def remote_options(ray_cfg: DictConfig) -> dict:
     """Keyword arguments for ``ray.remote(**options)`` from ``ray.remote`` of the config."""
     return dict(OmegaConf.to_container(ray_cfg.remote, resolve=True))
+
+
+def actor_options(ray_cfg: DictConfig) -> dict:
+    """Keyword arguments for ``ray.remote(**options)`` on an actor class, from ``ray.actor``."""
+    return dict(OmegaConf.to_container(ray_cfg.actor, resolve=True))

@@ -5,3 +5,6 @@ include_dashboard: false
 remote:
   num_cpus: 1
   max_retries: 2
+actor:
+  num_cpus: 1
+  max_restarts: 0

@@ -2,7 +2,10 @@
 address: null
 num_cpus: null          # null = all cores of this machine
 include_dashboard: false
-# Resources and retries of each remote task/actor (ray.remote(**remote)).
+# Resources and retries of each remote task (ray.remote(**remote)) and actor (ray.remote(**actor)).
 remote:
   num_cpus: 1
   max_retries: 2
+actor:
+  num_cpus: 1
+  max_restarts: 0

@@ -151,14 +151,14 @@ def make_spray(rng: np.random.Generator) -> SynthObject:
     nozzle = _box((0.035, 0.014, 0.014), (0.018, 0.0, 0.081))
     hood = _box((0.02, 0.03, 0.012), (-0.008, 0.0, 0.094), rotation_about([0, 1, 0], 0.3))
     mesh = _to_trimesh(_union([body, nozzle, hood]))
-    label = tx.print_texture(512, rng, n_shapes=30, n_words=8, base=(0.2, 0.45, 0.8))
+    label = tx.print_texture(TEXTURE_SIZE, rng, n_shapes=130, n_words=28, base=(0.2, 0.45, 0.8))
 
     def albedo(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
         u, v = tx.cylindrical_uv(points, metres_per_period_v=0.188)
         colour = np.empty((len(points), 3), np.float32)
         colour[:] = (0.2, 0.45, 0.8)
-        in_label = (u > 0.25) & (u < 0.75) & (points[:, 2] > -0.07) & (points[:, 2] < 0.03)
-        colour[in_label] = tx.sample(label, (u[in_label] - 0.25) * 2, v[in_label])
+        in_label = (points[:, 2] > -0.07) & (points[:, 2] < 0.03)  # a label all around, medium density
+        colour[in_label] = tx.sample(label, u[in_label], v[in_label])
         colour[points[:, 2] > 0.055] = (0.92, 0.92, 0.9)
         colour[(points[:, 2] > 0.075) & (np.abs(points[:, 1]) < 0.0075) & (points[:, 0] > 0.015)] = (0.1, 0.1, 0.1)
         return colour

@@ -1,0 +1,26 @@
+# Online tracker (gtr.tracking.tracker.TrackerConfig). auto = per-frame appearance-complexity switch
+# between the query-point tracker (rich texture) and the dense matcher (low texture).
+mode: auto
+low_texture_threshold: 3.5      # SIFT keypoints per 1000 masked px
+max_query_points: 400
+keyframe_rotation_deg: 10.0     # θ_kf
+min_visibility: 0.5             # v_min
+noise_bound_m: 0.004            # TEASER inlier bound
+min_inliers: 8
+max_jump_deg: 25.0
+max_jump_m: 0.05
+high_pass_sigma_px: 3.0
+normalise_sigma_px: 2.0
+lk_window_px: 11
+fb_threshold_px: 1.0
+min_silhouette_px: 6.0
+min_eigen_ratio: 0.15
+min_motion_information: 0.1
+min_view_cosine: 0.5
+dense_step_px: 6
+static_track_px: 1.0
+min_motion_deg: 0.5
+min_motion_m: 0.002
+complexity_radius_m: 0.01
+relocalise_candidates: 4
+relocalise_max_deviation_deg: 15.0

@@ -1,0 +1,5 @@
+# Detector-free dense matching only (the LoFTR role).
+defaults:
+  - auto
+  - _self_
+mode: dense

@@ -1,0 +1,1 @@
+"""Shape reconstruction from posed RGB-D frames."""

@@ -1,0 +1,36 @@
+"""Per-frame tracking results and their flag bits (shared by the tracker and the run store)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+FLAG_LOW_TEXTURE = 1        # appearance complexity below the threshold
+FLAG_MASK_PROPAGATED = 2    # the frame had no mask; the tracker propagated one
+FLAG_RELOCALISED = 4        # tracking against the last keyframe failed; re-localised on the keyframe pool
+FLAG_LOST = 8               # no reliable estimate: the pose is the motion prediction (ICP-refined if possible)
+FLAG_ICP_REJECTED = 16      # keyframe ICP result rejected (low fitness or implausible correction)
+FLAG_DENSE = 32             # correspondences came from the dense matcher
+
+FLAG_NAMES = {FLAG_LOW_TEXTURE: "low_texture", FLAG_MASK_PROPAGATED: "mask_propagated",
+              FLAG_RELOCALISED: "relocalised", FLAG_LOST: "lost", FLAG_ICP_REJECTED: "icp_rejected",
+              FLAG_DENSE: "dense"}
+
+
+def flag_names(flags: int) -> list[str]:
+    return [name for bit, name in FLAG_NAMES.items() if flags & bit]
+
+
+@dataclass
+class FrameResult:
+    """Per-frame tracker output. ``ob_in_cam`` is 4x4 float64 object-in-camera (metres);
+    ``mask`` [H, W] bool is the object mask the tracker used (given or propagated)."""
+
+    ob_in_cam: np.ndarray
+    keyframe: bool = False
+    appearance_complexity: float = float("nan")
+    geometric_complexity: float = float("nan")
+    flags: int = 0
+    timings_ms: dict[str, float] = field(default_factory=dict)
+    mask: np.ndarray | None = None

@@ -1,0 +1,209 @@
+"""Depth lookups, object model, geometric complexity and ICP refinement (open3d)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import open3d as o3d
+from scipy.spatial.transform import Rotation
+
+from gtr.geometry import invert_pose, transform_points
+
+
+def lift(points_px: np.ndarray, depth_m: np.ndarray, K: np.ndarray, max_step_m: float = 0.01
+         ) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame 3D points [N, 3] of sub-pixel positions [N, 2] and a validity mask [N].
+
+    Depth is interpolated bilinearly from the four surrounding pixels (on slanted surfaces rounding to
+    the nearest pixel costs millimetres); a point is valid when those four depths are > 0 and span
+    less than ``max_step_m`` (no depth edge under it).
+    """
+    h, w = depth_m.shape
+    u = np.clip(points_px[:, 0].astype(np.float64), 0, w - 1.001)
+    v = np.clip(points_px[:, 1].astype(np.float64), 0, h - 1.001)
+    u0 = np.floor(u).astype(int)
+    v0 = np.floor(v).astype(int)
+    fu, fv = u - u0, v - v0
+    d00, d01 = depth_m[v0, u0], depth_m[v0, u0 + 1]
+    d10, d11 = depth_m[v0 + 1, u0], depth_m[v0 + 1, u0 + 1]
+    corners = np.stack([d00, d01, d10, d11], axis=1).astype(np.float64)
+    valid = (corners > 0).all(axis=1) & ((corners.max(axis=1) - corners.min(axis=1)) < max_step_m)
+    z = (d00 * (1 - fu) + d01 * fu) * (1 - fv) + (d10 * (1 - fu) + d11 * fu) * fv
+    x = (u - K[0, 2]) * z / K[0, 0]
+    y = (v - K[1, 2]) * z / K[1, 1]
+    return np.stack([x, y, z], axis=1), valid
+
+
+def view_cosines(points_px: np.ndarray, depth_m: np.ndarray, K: np.ndarray, step_px: float = 2.0) -> np.ndarray:
+    """[N] |cos| of the angle between the surface normal (from depth differences) and the viewing ray.
+
+    Near 0 on surfaces seen edge-on, where tracks are biased (foreshortened patches) and depth is unstable.
+    """
+    offsets = np.array([[step_px, 0], [-step_px, 0], [0, step_px], [0, -step_px]], np.float32)
+    xyz = [lift(points_px + o, depth_m, K)[0] for o in offsets]
+    normal = np.cross(xyz[0] - xyz[1], xyz[2] - xyz[3])
+    centre = lift(points_px, depth_m, K)[0]
+    cos = np.abs((normal * centre).sum(axis=1)) / (np.linalg.norm(normal, axis=1) * np.linalg.norm(centre, axis=1) + 1e-12)
+    return np.nan_to_num(cos)
+
+
+def frame_cloud(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray, voxel_m: float, erode_px: int = 2
+                ) -> o3d.geometry.PointCloud:
+    """Masked depth as a voxel-downsampled camera-frame cloud with normals oriented to the camera."""
+    inner = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=erode_px) > 0 if erode_px else mask
+    v, u = np.nonzero(inner & (depth_m > 0))
+    z = depth_m[v, u].astype(np.float64)
+    points = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).voxel_down_sample(voxel_m)
+    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=voxel_m * 4, max_nn=30))
+    cloud.orient_normals_towards_camera_location(np.zeros(3))
+    return cloud
+
+
+def geometric_complexity(cloud: o3d.geometry.PointCloud, radius_m: float, max_nn: int = 30) -> float:
+    """Mean local curvature λ1/(λ1+λ2+λ3) (λ1 smallest covariance eigenvalue) over the cloud's points."""
+    if len(cloud.points) < 10:
+        return float("nan")
+    probe = o3d.geometry.PointCloud(cloud.points)
+    probe.estimate_covariances(o3d.geometry.KDTreeSearchParamHybrid(radius=radius_m, max_nn=max_nn))
+    eigenvalues = np.linalg.eigvalsh(np.asarray(probe.covariances))
+    total = eigenvalues.sum(axis=1)
+    good = total > 0
+    return float(np.mean(eigenvalues[good, 0] / total[good]))
+
+
+class ObjectModel:
+    """Fused keyframe points with normals in the object frame (voxel-merged)."""
+
+    def __init__(self, voxel_m: float):
+        self.voxel = voxel_m
+        self.cloud = o3d.geometry.PointCloud()
+
+    def add(self, cloud_cam: o3d.geometry.PointCloud, ob_in_cam: np.ndarray) -> None:
+        piece = o3d.geometry.PointCloud(cloud_cam)
+        piece.transform(invert_pose(ob_in_cam))
+        merged = self.cloud + piece
+        self.cloud = merged.voxel_down_sample(self.voxel)
+
+    @property
+    def points(self) -> np.ndarray:
+        return np.asarray(self.cloud.points)
+
+    def __len__(self) -> int:
+        return len(self.cloud.points)
+
+
+@dataclass
+class IcpResult:
+    ob_in_cam: np.ndarray
+    fitness: float
+    inlier_rmse: float
+    weakest_share: float = 1.0   # geometry's share of the information along its weakest direction
+
+
+@dataclass
+class TexturePrior:
+    """Texture correspondences supporting the initial pose: ``points_cam`` [M, 3] in the current frame
+    and ``points_obj`` [M, 3], their matches in the object frame; ``sigma_m`` their noise (metres)."""
+
+    points_cam: np.ndarray
+    points_obj: np.ndarray
+    sigma_m: float
+
+
+def refine_icp(cloud_cam: o3d.geometry.PointCloud, model: ObjectModel, ob_in_cam: np.ndarray,
+               distances_m: tuple[float, ...] = (0.01, 0.004), iterations: int = 20,
+               texture: TexturePrior | None = None, prior_points: float = 5.0) -> IcpResult:
+    """Point-to-plane ICP (Tukey kernel) of the frame cloud onto the object model, from ``ob_in_cam``,
+    fused with what the texture knows.
+
+    Distances are the correspondence gates of the coarse-to-fine passes (metres, ~3x then ~1.3x voxel).
+    Geometry cannot see some motions (the spin of a can about its axis): along those the partial view's
+    boundary pulls ICP toward "no motion". So the ICP update is fused, by information, with the texture
+    correspondences that support the initial pose (a 6x6 Gauss–Newton information matrix each) and a
+    weak prior on the initial pose worth ``prior_points`` correspondences: each source decides the
+    directions it constrains.
+    """
+    reg = o3d.pipelines.registration
+    start = invert_pose(ob_in_cam)
+    obj_from_cam = start
+    result = None
+    for distance in distances_m:
+        estimation = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=distance))
+        result = reg.registration_icp(cloud_cam, model.cloud, distance, obj_from_cam, estimation,
+                                      reg.ICPConvergenceCriteria(max_iteration=iterations))
+        obj_from_cam = np.asarray(result.transformation)
+    share = 1.0
+    pairs = np.asarray(result.correspondence_set)
+    if len(pairs) >= 10:
+        obj_from_cam, share = _fuse_update(cloud_cam, model, start, obj_from_cam, pairs,
+                                           max(float(result.inlier_rmse), 5e-4), texture, prior_points)
+    return IcpResult(invert_pose(obj_from_cam), float(result.fitness), float(result.inlier_rmse), share)
+
+
+def _fuse_update(cloud_cam: o3d.geometry.PointCloud, model: ObjectModel, start: np.ndarray, end: np.ndarray,
+                 pairs: np.ndarray, icp_sigma: float, texture: TexturePrior | None, prior_points: float
+                 ) -> tuple[np.ndarray, float]:
+    """Information-weighted fusion of the ICP update ``end · start⁻¹`` (object frame) with zero update."""
+    points = transform_points(end, np.asarray(cloud_cam.points)[pairs[:, 0]])
+    normals = np.asarray(model.cloud.normals)[pairs[:, 1]]
+    centre = points.mean(axis=0)
+    arm = points - centre
+    scale = max(float(np.sqrt((arm ** 2).sum(axis=1).mean())), 1e-3)  # rotations in metres at this radius
+    jac = np.concatenate([np.cross(arm, normals) / scale, normals], axis=1)
+    info_icp = jac.T @ jac / icp_sigma ** 2
+    info_prior = np.eye(6) * prior_points / icp_sigma ** 2
+    if texture is not None and len(texture.points_cam):
+        x = transform_points(start, texture.points_cam) - centre
+        info_tex = np.zeros((6, 6))
+        for row in range(3):  # residual component r_k = (D x - y)_k; d r / d(ω, v) = [-(x×)_k / scale, e_k]
+            jt = np.zeros((len(x), 6))
+            e = np.zeros(3)
+            e[row] = 1.0
+            jt[:, :3] = np.cross(x, e) / scale
+            jt[:, 3:] = e
+            info_tex += jt.T @ jt
+        info_prior = info_prior + info_tex / texture.sigma_m ** 2
+    delta = end @ invert_pose(start)
+    rotvec = Rotation.from_matrix(delta[:3, :3]).as_rotvec()
+    shift = delta[:3, :3] @ centre + delta[:3, 3] - centre  # motion of the centre
+    xi_icp = np.concatenate([rotvec * scale, shift])
+    total = info_icp + info_prior
+    xi = np.linalg.solve(total, info_icp @ xi_icp)
+    values, vectors = np.linalg.eigh(info_icp)
+    weakest = vectors[:, 0]
+    share = float(weakest @ info_icp @ weakest / (weakest @ total @ weakest))
+    rot = Rotation.from_rotvec(xi[:3] / scale).as_matrix()
+    fused = np.eye(4)
+    fused[:3, :3] = rot
+    fused[:3, 3] = centre + xi[3:] - rot @ centre
+    return fused @ start, share
+
+
+def propagate_mask(depth_m: np.ndarray, K: np.ndarray, model_points_obj: np.ndarray, ob_in_cam: np.ndarray,
+                   grow_px: int = 12, depth_tolerance_m: float = 0.02) -> np.ndarray:
+    """Object mask for a frame without one: the model projected at the predicted pose, grown by
+    ``grow_px``, kept where the observed depth lies within the projected depth range (± tolerance)."""
+    h, w = depth_m.shape
+    points = transform_points(ob_in_cam, model_points_obj)
+    points = points[points[:, 2] > 1e-3]
+    u = np.round(points[:, 0] / points[:, 2] * K[0, 0] + K[0, 2]).astype(int)
+    v = np.round(points[:, 1] / points[:, 2] * K[1, 1] + K[1, 2]).astype(int)
+    keep = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    near = np.full((h, w), np.inf, np.float32)
+    far = np.zeros((h, w), np.float32)
+    np.minimum.at(near, (v[keep], u[keep]), points[keep, 2].astype(np.float32))
+    np.maximum.at(far, (v[keep], u[keep]), points[keep, 2].astype(np.float32))
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow_px + 1, 2 * grow_px + 1))
+    footprint = cv2.dilate(np.isfinite(near).astype(np.uint8), kernel) > 0
+    near_grown = -cv2.dilate(-np.where(np.isfinite(near), near, 1e3).astype(np.float32), kernel)
+    far_grown = cv2.dilate(far, kernel)
+    mask = footprint & (depth_m > 0) & (depth_m >= near_grown - depth_tolerance_m) & \
+        (depth_m <= far_grown + depth_tolerance_m)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if count <= 1:
+        return mask
+    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    return labels == largest

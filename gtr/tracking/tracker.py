@@ -1,0 +1,373 @@
+"""The online tracker: per frame, hybrid appearance/geometry tracking against the last keyframe.
+
+Per frame (DESIGN §5): appearance complexity (SIFT density in the mask) → correspondences to the
+last keyframe from the query-point tracker (rich texture) or the dense matcher (low texture) → 3D–3D
+correspondences from depth → TEASER++-style robust relative pose → keyframe test (rotation from the
+last keyframe, visibility, low texture) → keyframes refined by point-to-plane ICP on the fused
+keyframe model. Tracking failures re-localise on the keyframe pool; if that fails too the pose is the
+motion prediction refined by ICP, flagged LOST. Poses are always finite and rigid.
+
+Query points are tracked frame to frame (small appearance change per step) from their keyframe
+positions; the pose is always solved against the keyframe (no pose chaining between keyframes).
+Static-looking tracks are the trap of axis-symmetric objects (rotation-invariant stripes, rims and
+caps do not move in the image while the object turns): a cluster of moving tracks that agrees on one
+rigid motion cannot come from invariant texture, while a static cluster can, so when both exist the
+moving cluster wins ("prefer motion").
+
+The tracker's state after a keyframe is a pure function of the keyframes and the last two poses, so
+``restore`` plus a replay of the frames since the last keyframe rebuilds it exactly.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from gtr.geometry import canonical_first_pose, geodesic_deg, invert_pose, is_rigid, project, transform_points
+from gtr.results import (FLAG_DENSE, FLAG_ICP_REJECTED, FLAG_LOST, FLAG_LOW_TEXTURE, FLAG_MASK_PROPAGATED,
+                         FLAG_RELOCALISED, FrameResult)
+from gtr.tracking.features import (Keypoints, SiftDetector, appearance_complexity, high_pass, informative_points,
+                                   local_normalise, motion_information, structure_tensors, to_gray)
+from gtr.tracking.geometry3d import (ObjectModel, TexturePrior, frame_cloud, geometric_complexity, lift,
+                                     propagate_mask, refine_icp, view_cosines)
+from gtr.tracking.matching import DenseMatcher, match_descriptors, track_points
+from gtr.tracking.registration import register
+
+MODES = ("auto", "points", "dense")
+
+
+@dataclass
+class TrackerConfig:
+    """Every threshold of the online tracker (metres, pixels, degrees)."""
+
+    mode: str = "auto"                      # auto | points | dense
+    low_texture_threshold: float = 3.5      # SIFT keypoints per 1000 masked px below which texture is "low"
+    max_query_points: int = 400
+    keyframe_rotation_deg: float = 10.0     # θ_kf
+    min_visibility: float = 0.5             # v_min: surviving / queried points
+    noise_bound_m: float = 0.004            # TEASER inlier bound
+    min_inliers: int = 8
+    max_jump_deg: float = 25.0              # plausibility of a frame-to-frame motion
+    max_jump_m: float = 0.05
+    high_pass_sigma_px: float = 3.0         # the dense matcher runs on high-passed images
+    normalise_sigma_px: float = 2.0         # tracking runs on locally normalised images (shading-robust)
+    lk_window_px: int = 11                  # small: large windows straddle curved surfaces and lag
+    fb_threshold_px: float = 1.0
+    min_silhouette_px: float = 6.0
+    min_eigen_ratio: float = 0.15
+    min_motion_information: float = 0.1     # drop tracks whose texture cannot see their predicted motion
+    min_view_cosine: float = 0.5            # drop tracks on surfaces seen more than 60° off-axis
+    dense_step_px: int = 6
+    voxel_m: float = 0.003
+    icp_distances_m: tuple[float, ...] = (0.01, 0.004)
+    icp_min_fitness: float = 0.3
+    icp_max_correction_deg: float = 8.0
+    icp_max_correction_m: float = 0.02
+    texture_sigma_factor: float = 2.0        # texture matches' noise = factor x their RMSE (errors correlate)
+    texture_min_sigma_m: float = 0.0005
+    complexity_radius_m: float = 0.01
+    relocalise_candidates: int = 4
+    relocalise_max_deviation_deg: float = 15.0
+    refine_all_frames: bool = True          # ICP on every frame (the paper refines keyframes only)
+    static_track_px: float = 1.0            # a track that moved less than this since its keyframe is "static"
+    min_motion_deg: float = 0.5             # a moving cluster must imply at least this rotation ...
+    min_motion_m: float = 0.002             # ... or this translation relative to the keyframe
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"tracker mode must be one of {MODES}, got {self.mode!r}")
+        self.icp_distances_m = tuple(float(d) for d in self.icp_distances_m)
+
+
+@dataclass
+class Keyframe:
+    """A keyframe: its pose, tracking image, depth, mask, query points and their camera-frame 3D."""
+
+    index: int
+    ob_in_cam: np.ndarray
+    track_image: np.ndarray
+    dense_image: np.ndarray
+    depth_m: np.ndarray
+    mask: np.ndarray
+    keypoints: Keypoints          # all SIFT keypoints with valid depth (re-localisation)
+    keypoints_xyz: np.ndarray     # [N, 3] camera frame
+    query: np.ndarray             # indices into keypoints of the informative query points
+    query_tensors: np.ndarray     # [Q, 3] structure tensors at the query points
+    low_texture: bool
+    geometric_complexity: float
+
+
+@dataclass
+class _Frame:
+    rgb: np.ndarray
+    depth_m: np.ndarray
+    mask: np.ndarray
+    gray: np.ndarray
+    track_image: np.ndarray
+    dense_image: np.ndarray
+    keypoints: Keypoints
+    complexity: float
+    low_texture: bool
+    flags: int = 0
+    timings: dict[str, float] = field(default_factory=dict)
+    texture: TexturePrior | None = None   # inlier correspondences of the coarse pose
+
+
+class OnlineTracker:
+    """Tracks one object through a sequence; call ``step`` once per frame, in order."""
+
+    def __init__(self, K: np.ndarray, config: TrackerConfig | None = None):
+        self.K = np.asarray(K, np.float64)
+        self.config = config or TrackerConfig()
+        self.sift = SiftDetector()
+        self.dense = DenseMatcher(step_px=self.config.dense_step_px, fb_threshold_px=self.config.fb_threshold_px)
+        self.keyframes: list[Keyframe] = []
+        self.model = ObjectModel(self.config.voxel_m)
+        self.history: list[np.ndarray] = []
+        self.frames_seen = 0
+        # Frame-to-frame chain of the last keyframe's query points.
+        self.chain_image: np.ndarray | None = None
+        self.chain_px = np.zeros((0, 2), np.float32)
+        self.chain_alive = np.zeros(0, bool)
+
+    # ----------------------------------------------------------------------------- public
+    def step(self, rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray | None, index: int | None = None
+             ) -> FrameResult:
+        """Track one frame: rgb [H, W, 3] uint8, depth [H, W] metres, mask [H, W] bool or None."""
+        start = time.perf_counter()
+        index = self.frames_seen if index is None else index
+        self.frames_seen = index + 1
+        if not self.keyframes:
+            if mask is None or not mask.any():
+                raise ValueError("the first frame needs a non-empty mask")
+            frame = self._prepare(rgb, depth_m, mask, 0)
+            pose = canonical_first_pose(depth_m, self.K, mask)
+            kf = self._add_keyframe(index, frame, pose)
+            self.history.append(pose)
+            return self._result(frame, pose, True, kf.geometric_complexity, start)
+
+        predicted = self.predict()
+        flags = 0
+        if mask is None or not mask.any():
+            mask = propagate_mask(depth_m, self.K, self.model.points, predicted)
+            flags |= FLAG_MASK_PROPAGATED
+        frame = self._prepare(rgb, depth_m, mask, flags)
+        last = self.keyframes[-1]
+        pose, visibility = self._track_against(last, frame, predicted)
+        if pose is None:
+            pose = self._relocalise(frame, predicted)
+            frame.flags |= FLAG_RELOCALISED if pose is not None else FLAG_LOST
+        if pose is None:
+            pose = predicted
+        is_keyframe = (frame.low_texture or visibility < self.config.min_visibility
+                       or geodesic_deg(pose[:3, :3], last.ob_in_cam[:3, :3]) > self.config.keyframe_rotation_deg
+                       or bool(frame.flags & (FLAG_LOST | FLAG_RELOCALISED)))
+        complexity = float("nan")
+        if is_keyframe or self.config.refine_all_frames:
+            mark = time.perf_counter()
+            pose = self._refine(frame, pose, alternative=predicted)
+            frame.timings["refine"] = (time.perf_counter() - mark) * 1000
+        if is_keyframe:
+            complexity = self._add_keyframe(index, frame, pose).geometric_complexity
+        if not is_rigid(pose, atol=1e-5):  # never write a non-rigid pose
+            pose = self.history[-1].copy()
+            frame.flags |= FLAG_LOST
+        self.history.append(pose)
+        self.history = self.history[-2:]
+        return self._result(frame, pose, is_keyframe, complexity, start)
+
+    def predict(self) -> np.ndarray:
+        """Constant-velocity prediction of the next pose from the last two."""
+        if len(self.history) < 2:
+            return self.history[-1].copy()
+        motion = self.history[-1] @ invert_pose(self.history[-2])
+        return motion @ self.history[-1]
+
+    def restore(self, keyframes: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+                recent_poses: list[np.ndarray]) -> None:
+        """Rebuild the state right after the last stored keyframe.
+
+        ``keyframes``: ``(index, rgb, depth_m, mask, ob_in_cam)`` of every keyframe, in order;
+        ``recent_poses``: the poses of the frame before the last keyframe and of the last keyframe.
+        Then ``step`` the frames after the last keyframe again to reach the exact state of the run.
+        """
+        self.keyframes, self.model, self.history = [], ObjectModel(self.config.voxel_m), []
+        for index, rgb, depth_m, mask, pose in keyframes:
+            self._add_keyframe(index, self._prepare(rgb, depth_m, mask, 0), np.asarray(pose, np.float64))
+        self.history = [np.asarray(p, np.float64) for p in recent_poses[-2:]]
+        self.frames_seen = keyframes[-1][0] + 1 if keyframes else 0
+
+    # ----------------------------------------------------------------------------- stages
+    def _prepare(self, rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray, flags: int) -> _Frame:
+        mark = time.perf_counter()
+        gray = to_gray(rgb)
+        keypoints = self.sift.detect(gray, mask)
+        complexity = appearance_complexity(len(keypoints), mask)
+        low = complexity < self.config.low_texture_threshold
+        if low:
+            flags |= FLAG_LOW_TEXTURE
+        frame = _Frame(rgb, depth_m, mask, gray, local_normalise(gray, self.config.normalise_sigma_px),
+                       high_pass(gray, self.config.high_pass_sigma_px), keypoints, complexity, low, flags)
+        frame.timings["features"] = (time.perf_counter() - mark) * 1000
+        return frame
+
+    def _use_dense(self, frame: _Frame) -> bool:
+        return self.config.mode == "dense" or (self.config.mode == "auto" and frame.low_texture)
+
+    def _track_against(self, kf: Keyframe, frame: _Frame, predicted: np.ndarray
+                       ) -> tuple[np.ndarray | None, float]:
+        """Pose of ``frame`` from correspondences to keyframe ``kf`` (None if unreliable), and visibility."""
+        cfg = self.config
+        mark = time.perf_counter()
+        if self._use_dense(frame):
+            frame.flags |= FLAG_DENSE
+            ref_px, cur_px = self.dense.match(kf.dense_image, frame.dense_image, kf.mask)
+            src, ok_src = lift(ref_px, kf.depth_m, self.K)
+            grid = max(int(np.count_nonzero(kf.mask)) // (cfg.dense_step_px ** 2), 1)
+            visibility = min(len(ref_px) / grid, 1.0)
+            self._reset_chain(kf)
+        else:
+            ref_px = kf.keypoints.points[kf.query]
+            src = kf.keypoints_xyz[kf.query]
+            predicted_px = project(transform_points(predicted @ invert_pose(kf.ob_in_cam), src), self.K)
+            alive = self.chain_alive.copy()
+            cur_px = self.chain_px.copy()
+            if alive.any():
+                moved, ok = track_points(self.chain_image, frame.track_image, self.chain_px[alive],
+                                         predicted_px[alive], window=cfg.lk_window_px,
+                                         fb_threshold_px=cfg.fb_threshold_px)
+                cur_px[alive] = moved
+                alive[np.flatnonzero(alive)[~ok]] = False
+            self.chain_image, self.chain_px, self.chain_alive = frame.track_image, cur_px, alive
+            visibility = float(alive.mean()) if len(alive) else 0.0
+            # Tracks that cannot see their predicted motion (stripes, rims moving along themselves) get no vote.
+            ok_src = alive & (motion_information(kf.query_tensors, predicted_px - ref_px)
+                              >= cfg.min_motion_information)
+        dst, ok_dst = lift(cur_px, frame.depth_m, self.K)
+        h, w = frame.mask.shape
+        cu = np.clip(np.round(cur_px[:, 0]).astype(int), 0, w - 1)
+        cv_ = np.clip(np.round(cur_px[:, 1]).astype(int), 0, h - 1)
+        good = ok_src & ok_dst & frame.mask[cv_, cu]
+        if cfg.min_view_cosine > 0:
+            good[good] &= (view_cosines(ref_px[good], kf.depth_m, self.K) >= cfg.min_view_cosine) & \
+                (view_cosines(cur_px[good], frame.depth_m, self.K) >= cfg.min_view_cosine)
+        frame.timings["match"] = (time.perf_counter() - mark) * 1000
+        mark = time.perf_counter()
+        src, dst = src[good], dst[good]
+        solved = self._solve(src, dst, ref_px[good], cur_px[good])
+        frame.timings["solve"] = (time.perf_counter() - mark) * 1000
+        if solved is None:
+            return None, visibility
+        motion, inliers, rmse = solved
+        pose = motion @ kf.ob_in_cam
+        if not self._plausible(pose):
+            return None, visibility
+        if not frame.flags & FLAG_DENSE:  # dense flow on weak texture is dragged by shading: no prior
+            sigma = cfg.texture_sigma_factor * max(rmse, cfg.texture_min_sigma_m)
+            frame.texture = TexturePrior(dst[inliers], transform_points(invert_pose(kf.ob_in_cam), src[inliers]),
+                                         sigma)
+        return pose, visibility
+
+    def _solve(self, src: np.ndarray, dst: np.ndarray, ref_px: np.ndarray, cur_px: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """Relative motion keyframe -> frame from 3D-3D matches, preferring a consistent moving cluster.
+
+        Returns (4x4 motion, indices of its inliers, their RMSE in metres), or None.
+        """
+        cfg = self.config
+        moving = np.linalg.norm(cur_px - ref_px, axis=1) >= cfg.static_track_px
+        if moving.sum() >= cfg.min_inliers and (~moving).sum() >= cfg.min_inliers:
+            subset = np.flatnonzero(moving)
+            result = register(src[subset], dst[subset], noise_bound=cfg.noise_bound_m, min_inliers=cfg.min_inliers)
+            motion = result.transformation
+            if result.success and (geodesic_deg(motion[:3, :3], np.eye(3)) >= cfg.min_motion_deg
+                                   or np.linalg.norm(motion[:3, 3]) >= cfg.min_motion_m):
+                return motion, subset[result.inliers], result.inlier_rmse
+        result = register(src, dst, noise_bound=cfg.noise_bound_m, min_inliers=cfg.min_inliers)
+        return (result.transformation, result.inliers, result.inlier_rmse) if result.success else None
+
+    def _reset_chain(self, kf: Keyframe) -> None:
+        self.chain_image = kf.track_image
+        self.chain_px = kf.keypoints.points[kf.query].copy()
+        self.chain_alive = np.ones(len(kf.query), bool)
+
+    def _plausible(self, pose: np.ndarray) -> bool:
+        previous = self.history[-1]
+        rotation = geodesic_deg(pose[:3, :3], previous[:3, :3])
+        shift = np.linalg.norm(pose[:3, 3] - previous[:3, 3])
+        return bool(rotation <= self.config.max_jump_deg and shift <= self.config.max_jump_m)
+
+    def _relocalise(self, frame: _Frame, predicted: np.ndarray) -> np.ndarray | None:
+        """Match SIFT descriptors against the keyframes closest in orientation to the prediction."""
+        if len(frame.keypoints) < self.config.min_inliers:
+            return None
+        dst_all, ok_all = lift(frame.keypoints.points, frame.depth_m, self.K)
+        order = sorted(self.keyframes[:-1] if len(self.keyframes) > 1 else self.keyframes,
+                       key=lambda kf: geodesic_deg(kf.ob_in_cam[:3, :3], predicted[:3, :3]))
+        for kf in order[: self.config.relocalise_candidates]:
+            pairs = match_descriptors(kf.keypoints.descriptors, frame.keypoints.descriptors)
+            if len(pairs) < self.config.min_inliers:
+                continue
+            pairs = pairs[ok_all[pairs[:, 1]]]
+            result = register(kf.keypoints_xyz[pairs[:, 0]], dst_all[pairs[:, 1]],
+                              noise_bound=self.config.noise_bound_m, min_inliers=2 * self.config.min_inliers)
+            if result.success:
+                pose = result.transformation @ kf.ob_in_cam
+                # Repeated print (the same word twice on a label) can fake a rigid cluster: the answer must
+                # also agree with the motion prediction.
+                if self._plausible(pose) and geodesic_deg(pose[:3, :3], predicted[:3, :3]) \
+                        <= self.config.relocalise_max_deviation_deg:
+                    return pose
+        return None
+
+    def _refine(self, frame: _Frame, pose: np.ndarray, alternative: np.ndarray | None = None) -> np.ndarray:
+        """ICP on the keyframe model from ``pose`` (and from ``alternative`` when it differs by > 2°);
+        the start with the better fitness (then lower RMSE) wins, unless its correction is implausible."""
+        cfg = self.config
+        frame.cloud = frame_cloud(frame.depth_m, self.K, frame.mask, cfg.voxel_m)
+        if len(self.model) < 50 or len(frame.cloud.points) < 50:
+            return pose
+        starts = [pose]
+        if alternative is not None and geodesic_deg(alternative[:3, :3], pose[:3, :3]) > 2.0:
+            starts.append(alternative)
+        best = None
+        for start in starts:
+            icp = refine_icp(frame.cloud, self.model, start, cfg.icp_distances_m,
+                             texture=frame.texture if start is pose else None)
+            correction_deg = geodesic_deg(icp.ob_in_cam[:3, :3], start[:3, :3])
+            correction_m = np.linalg.norm(icp.ob_in_cam[:3, 3] - start[:3, 3])
+            if icp.fitness < cfg.icp_min_fitness or correction_deg > cfg.icp_max_correction_deg \
+                    or correction_m > cfg.icp_max_correction_m:
+                continue
+            if best is None or (icp.fitness, -icp.inlier_rmse) > (best.fitness + 0.02, -best.inlier_rmse):
+                best = icp
+        if best is None:
+            frame.flags |= FLAG_ICP_REJECTED
+            return pose
+        return best.ob_in_cam
+
+    def _add_keyframe(self, index: int, frame: _Frame, pose: np.ndarray) -> Keyframe:
+        cfg = self.config
+        cloud = getattr(frame, "cloud", None) or frame_cloud(frame.depth_m, self.K, frame.mask, cfg.voxel_m)
+        xyz, valid = lift(frame.keypoints.points, frame.depth_m, self.K)
+        keypoints = frame.keypoints.subset(valid)
+        xyz = xyz[valid]
+        informative = informative_points(keypoints.points, frame.gray, frame.mask, cfg.min_silhouette_px,
+                                         cfg.min_eigen_ratio)
+        query = np.flatnonzero(informative)[: cfg.max_query_points]
+        tensors = structure_tensors(frame.gray, keypoints.points[query])
+        kf = Keyframe(index, pose.copy(), frame.track_image, frame.dense_image, frame.depth_m, frame.mask, keypoints, xyz, query,
+                      tensors, frame.low_texture, geometric_complexity(cloud, cfg.complexity_radius_m))
+        self.keyframes.append(kf)
+        self.model.add(cloud, pose)
+        self._reset_chain(kf)
+        return kf
+
+    def _result(self, frame: _Frame, pose: np.ndarray, keyframe: bool, complexity: float, start: float
+                ) -> FrameResult:
+        frame.timings["total"] = (time.perf_counter() - start) * 1000
+        return FrameResult(ob_in_cam=pose, keyframe=keyframe, appearance_complexity=frame.complexity,
+                           geometric_complexity=complexity, flags=frame.flags, timings_ms=dict(frame.timings),
+                           mask=frame.mask)

@@ -1,0 +1,59 @@
+"""The online tracking actor: streams frames from the run store into ``OnlineTracker`` and writes each
+result back as it is produced; a killed run resumes from the store and ends with the same poses."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+from tqdm import tqdm
+
+from gtr.tracking.tracker import OnlineTracker, TrackerConfig
+from storage.store import RunStore
+
+log = logging.getLogger("gtr")
+
+
+def tracker_config(tracker: dict, refine: dict) -> TrackerConfig:
+    """A TrackerConfig from the ``tracker`` and ``refine`` config groups."""
+    return TrackerConfig(**{**tracker, **refine})
+
+
+class TrackingActor:
+    """Plain class; launched as ``ray.remote(**cfg.ray.actor)(TrackingActor).remote(...)``."""
+
+    def __init__(self, store_path: str, config: dict):
+        self.store_path = store_path
+        self.config = TrackerConfig(**config)
+
+    def run(self, progress: bool = True) -> dict:
+        """Track every frame not yet tracked; returns ``{"tracked": n, "resumed_at": i or None}``."""
+        store = RunStore.open(self.store_path)
+        tracker = OnlineTracker(store.K, self.config)
+        start = store.first_missing("track")
+        if start is None:
+            return {"tracked": 0, "resumed_at": None}
+        if start > 0:
+            restore_from_store(tracker, store, start)
+        for index in tqdm(range(start, store.n_frames), desc="track", disable=not progress, leave=False):
+            result = tracker.step(store.rgb(index), store.depth_m(index), store.mask(index), index=index)
+            store.write_result(index, result)
+        return {"tracked": store.n_frames - start, "resumed_at": start if start > 0 else None}
+
+
+def restore_from_store(tracker: OnlineTracker, store: RunStore, start: int) -> None:
+    """Rebuild the tracker's state as it was before frame ``start`` (frames < start are done)."""
+    done = store.frames_done("track")
+    if not done[:start].all():
+        raise RuntimeError(f"{store.path}: frames before {start} are not all tracked; cannot resume")
+    results = [store.result(i) for i in range(start)]
+    keyframes = [i for i in range(start) if results[i].keyframe]
+    last = keyframes[-1]
+    tracker.restore([(i, store.rgb(i), store.depth_m(i), results[i].mask, results[i].ob_in_cam) for i in keyframes],
+                    [results[i].ob_in_cam for i in range(max(last - 1, 0), last + 1)])
+    for index in range(last + 1, start):  # replay the frames since the last keyframe
+        replayed = tracker.step(store.rgb(index), store.depth_m(index), store.mask(index), index=index)
+        drift = np.abs(replayed.ob_in_cam - results[index].ob_in_cam).max()
+        if drift > 1e-6:
+            log.warning("resume: frame %d replays %.2e away from its stored pose", index, drift)
+    log.info("resumed tracking at frame %d (%d keyframes restored)", start, len(keyframes))
