@@ -1,7 +1,7 @@
 # Online tracker (gtr.tracking.tracker.TrackerConfig). auto = per-frame appearance-complexity switch
 # between the query-point tracker (rich texture) and the dense matcher (low texture).
 mode: auto
-low_texture_threshold: 3.5      # SIFT keypoints per 1000 masked px
+low_texture_threshold: 2.5      # SIFT keypoints per 1000 masked px
 max_query_points: 400
 keyframe_rotation_deg: 10.0     # θ_kf
 min_visibility: 0.5             # v_min

@@ -78,10 +78,20 @@ class SiftDetector:
         return Keypoints(points, descriptors.astype(np.float32))
 
 
-def appearance_complexity(n_keypoints: int, mask: np.ndarray) -> float:
-    """SIFT keypoints per 1000 masked pixels."""
-    area = int(np.count_nonzero(mask))
-    return 1000.0 * n_keypoints / area if area else 0.0
+def appearance_complexity(points: np.ndarray, mask: np.ndarray, margin_px: float = 6.0) -> float:
+    """SIFT keypoints per 1000 masked pixels, counting only the object's interior.
+
+    Keypoints within ``margin_px`` of the silhouette respond to the object/background edge, not to
+    the object's texture, so both they and that rim of the mask are left out.
+    """
+    inside = cv2.distanceTransform((mask > 0).astype(np.uint8), cv2.DIST_L2, 5) >= margin_px
+    area = int(np.count_nonzero(inside))
+    if area == 0 or len(points) == 0:
+        return 0.0
+    h, w = mask.shape
+    u = np.clip(np.round(points[:, 0]).astype(int), 0, w - 1)
+    v = np.clip(np.round(points[:, 1]).astype(int), 0, h - 1)
+    return 1000.0 * int(np.count_nonzero(inside[v, u])) / area
 
 
 def informative_points(points: np.ndarray, gray: np.ndarray, mask: np.ndarray, min_silhouette_px: float = 6.0,

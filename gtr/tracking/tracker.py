@@ -43,7 +43,7 @@ class TrackerConfig:
     """Every threshold of the online tracker (metres, pixels, degrees)."""
 
     mode: str = "auto"                      # auto | points | dense
-    low_texture_threshold: float = 3.5      # SIFT keypoints per 1000 masked px below which texture is "low"
+    low_texture_threshold: float = 2.5      # SIFT keypoints per 1000 masked px below which texture is "low"
     max_query_points: int = 400
     keyframe_rotation_deg: float = 10.0     # θ_kf
     min_visibility: float = 0.5             # v_min: surviving / queried points
@@ -155,7 +155,11 @@ class OnlineTracker:
             flags |= FLAG_MASK_PROPAGATED
         frame = self._prepare(rgb, depth_m, mask, flags)
         last = self.keyframes[-1]
-        pose, visibility = self._track_against(last, frame, predicted)
+        dense = self._use_dense(frame)
+        pose, visibility = self._track_against(last, frame, predicted, dense)
+        if pose is None and self.config.mode == "auto":  # the other matcher may still see the motion
+            pose, other_visibility = self._track_against(last, frame, predicted, not dense)
+            visibility = max(visibility, other_visibility)
         if pose is None:
             pose = self._relocalise(frame, predicted)
             frame.flags |= FLAG_RELOCALISED if pose is not None else FLAG_LOST
@@ -204,7 +208,7 @@ class OnlineTracker:
         mark = time.perf_counter()
         gray = to_gray(rgb)
         keypoints = self.sift.detect(gray, mask)
-        complexity = appearance_complexity(len(keypoints), mask)
+        complexity = appearance_complexity(keypoints.points, mask)
         low = complexity < self.config.low_texture_threshold
         if low:
             flags |= FLAG_LOW_TEXTURE
@@ -216,12 +220,12 @@ class OnlineTracker:
     def _use_dense(self, frame: _Frame) -> bool:
         return self.config.mode == "dense" or (self.config.mode == "auto" and frame.low_texture)
 
-    def _track_against(self, kf: Keyframe, frame: _Frame, predicted: np.ndarray
+    def _track_against(self, kf: Keyframe, frame: _Frame, predicted: np.ndarray, dense: bool
                        ) -> tuple[np.ndarray | None, float]:
         """Pose of ``frame`` from correspondences to keyframe ``kf`` (None if unreliable), and visibility."""
         cfg = self.config
         mark = time.perf_counter()
-        if self._use_dense(frame):
+        if dense:
             frame.flags |= FLAG_DENSE
             ref_px, cur_px = self.dense.match(kf.dense_image, frame.dense_image, kf.mask)
             src, ok_src = lift(ref_px, kf.depth_m, self.K)

@@ -19,6 +19,7 @@ from workflows.ingest import ingest_sequence
 
 GTR = str(Path(sys.executable).with_name("gtr"))
 TINY = ["synth.frames=5", "synth.width=160", "synth.height=120", "progress=false"]
+SHORT = ["synth.frames=16", "synth.width=320", "synth.height=240", "progress=false"]
 
 
 def run_gtr(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -27,21 +28,30 @@ def run_gtr(*args: str, cwd: Path) -> subprocess.CompletedProcess:
     return proc
 
 
-def test_demo_run_writes_run_folder_and_resumes(tmp_path):
+def test_demo_run_tracks_through_ray_and_resumes(tmp_path):
+    """End to end through embedded Ray on a short low-resolution sequence, with an accuracy bound."""
     out = tmp_path / "run"
-    run_gtr("demo", f"output={out}", *TINY, cwd=tmp_path)
+    run_gtr("demo", f"output={out}", *SHORT, cwd=tmp_path)
     config = yaml.safe_load((out / ".hydra" / "config.yaml").read_text())
-    assert config["input"] == "demo" and config["synth"]["frames"] == 5
+    assert config["input"] == "demo" and config["tracker"]["mode"] == "auto"
     store = RunStore.open(out / "run.zarr", mode="r")
-    assert store.status().complete("ingest") and store.n_frames == 5
+    assert store.status().complete("ingest") and store.status().complete("track")
     seq = open_sequence(out / "input")
     np.testing.assert_array_equal(store.rgb(4), seq.rgb(4))
-    np.testing.assert_array_equal(store.mask(0), seq.mask(0))
     np.testing.assert_allclose(store.gt_poses(), seq.gt_poses())
-    assert {"input_s", "validate_s", "ingest_s", "total_s"} <= set(json.loads((out / "timings.json").read_text()))
-    again = run_gtr("demo", f"output={out}", *TINY, cwd=tmp_path)
-    assert "demo input already generated" in again.stderr + again.stdout
-    assert "ingest: 0 frames written" in again.stderr + again.stdout
+    assert len(list((out / "ob_in_cam").glob("*.txt"))) == 16
+    keyframes = (out / "keyframes.txt").read_text().split()
+    assert keyframes[0] == "000000" and 2 <= len(keyframes) <= 16
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["R_err_deg"] < 1.5 and metrics["T_err_mm"] < 5.0, metrics
+    assert metrics["CD_mm"] < 4.0 and metrics["F_score"] > 0.8, metrics
+    timings = json.loads((out / "timings.json").read_text())
+    assert {"input_s", "validate_s", "ingest_s", "track_s", "recon_s", "total_s"} <= set(timings["stages_s"])
+    assert {"features", "match", "solve", "total"} <= set(timings["tracker_median_ms"])
+    again = run_gtr("demo", f"output={out}", *SHORT, cwd=tmp_path)
+    log = again.stderr + again.stdout
+    assert "demo input already generated" in log and "ingest: 0 frames written" in log
+    assert "tracked 0 frames" in log
 
 
 def test_multirun_sweep(tmp_path):
