@@ -78,6 +78,20 @@ class SiftDetector:
         return Keypoints(points, descriptors.astype(np.float32))
 
 
+def corner_points(gray: np.ndarray, mask: np.ndarray, max_points: int = 400, min_distance_px: float = 5.0,
+                  quality: float = 0.01) -> np.ndarray:
+    """[N, 2] float32 Shi–Tomasi corners inside the mask (extra query points for the tracker)."""
+    box = mask_bbox(mask, margin=0)
+    if box is None:
+        return np.zeros((0, 2), np.float32)
+    x0, y0, x1, y1 = box
+    found = cv2.goodFeaturesToTrack(gray[y0:y1, x0:x1], max_points, quality, min_distance_px,
+                                    mask=(mask[y0:y1, x0:x1] > 0).astype(np.uint8) * 255, blockSize=5)
+    if found is None:
+        return np.zeros((0, 2), np.float32)
+    return found.reshape(-1, 2).astype(np.float32) + np.array([x0, y0], np.float32)
+
+
 def appearance_complexity(points: np.ndarray, mask: np.ndarray, margin_px: float = 6.0) -> float:
     """SIFT keypoints per 1000 masked pixels, counting only the object's interior.
 

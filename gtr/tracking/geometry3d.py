@@ -7,7 +7,6 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import open3d as o3d
-from scipy.spatial.transform import Rotation
 
 from gtr.geometry import invert_pose, transform_points
 
@@ -97,89 +96,30 @@ class ObjectModel:
 
 @dataclass
 class IcpResult:
+    """``ob_in_cam`` after ICP; ``pairs`` [K, 2] index (frame cloud point, model point) inlier matches."""
+
     ob_in_cam: np.ndarray
     fitness: float
     inlier_rmse: float
-    weakest_share: float = 1.0   # geometry's share of the information along its weakest direction
-
-
-@dataclass
-class TexturePrior:
-    """Texture correspondences supporting the initial pose: ``points_cam`` [M, 3] in the current frame
-    and ``points_obj`` [M, 3], their matches in the object frame; ``sigma_m`` their noise (metres)."""
-
-    points_cam: np.ndarray
-    points_obj: np.ndarray
-    sigma_m: float
+    pairs: np.ndarray
 
 
 def refine_icp(cloud_cam: o3d.geometry.PointCloud, model: ObjectModel, ob_in_cam: np.ndarray,
-               distances_m: tuple[float, ...] = (0.01, 0.004), iterations: int = 20,
-               texture: TexturePrior | None = None, prior_points: float = 5.0) -> IcpResult:
-    """Point-to-plane ICP (Tukey kernel) of the frame cloud onto the object model, from ``ob_in_cam``,
-    fused with what the texture knows.
+               distances_m: tuple[float, ...] = (0.01, 0.004), iterations: int = 20) -> IcpResult:
+    """Point-to-plane ICP (Tukey kernel) of the frame cloud onto the object model, from ``ob_in_cam``.
 
     Distances are the correspondence gates of the coarse-to-fine passes (metres, ~3x then ~1.3x voxel).
-    Geometry cannot see some motions (the spin of a can about its axis): along those the partial view's
-    boundary pulls ICP toward "no motion". So the ICP update is fused, by information, with the texture
-    correspondences that support the initial pose (a 6x6 Gauss–Newton information matrix each) and a
-    weak prior on the initial pose worth ``prior_points`` correspondences: each source decides the
-    directions it constrains.
     """
     reg = o3d.pipelines.registration
-    start = invert_pose(ob_in_cam)
-    obj_from_cam = start
+    obj_from_cam = invert_pose(ob_in_cam)
     result = None
     for distance in distances_m:
         estimation = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=distance))
         result = reg.registration_icp(cloud_cam, model.cloud, distance, obj_from_cam, estimation,
                                       reg.ICPConvergenceCriteria(max_iteration=iterations))
         obj_from_cam = np.asarray(result.transformation)
-    share = 1.0
-    pairs = np.asarray(result.correspondence_set)
-    if len(pairs) >= 10:
-        obj_from_cam, share = _fuse_update(cloud_cam, model, start, obj_from_cam, pairs,
-                                           max(float(result.inlier_rmse), 5e-4), texture, prior_points)
-    return IcpResult(invert_pose(obj_from_cam), float(result.fitness), float(result.inlier_rmse), share)
-
-
-def _fuse_update(cloud_cam: o3d.geometry.PointCloud, model: ObjectModel, start: np.ndarray, end: np.ndarray,
-                 pairs: np.ndarray, icp_sigma: float, texture: TexturePrior | None, prior_points: float
-                 ) -> tuple[np.ndarray, float]:
-    """Information-weighted fusion of the ICP update ``end · start⁻¹`` (object frame) with zero update."""
-    points = transform_points(end, np.asarray(cloud_cam.points)[pairs[:, 0]])
-    normals = np.asarray(model.cloud.normals)[pairs[:, 1]]
-    centre = points.mean(axis=0)
-    arm = points - centre
-    scale = max(float(np.sqrt((arm ** 2).sum(axis=1).mean())), 1e-3)  # rotations in metres at this radius
-    jac = np.concatenate([np.cross(arm, normals) / scale, normals], axis=1)
-    info_icp = jac.T @ jac / icp_sigma ** 2
-    info_prior = np.eye(6) * prior_points / icp_sigma ** 2
-    if texture is not None and len(texture.points_cam):
-        x = transform_points(start, texture.points_cam) - centre
-        info_tex = np.zeros((6, 6))
-        for row in range(3):  # residual component r_k = (D x - y)_k; d r / d(ω, v) = [-(x×)_k / scale, e_k]
-            jt = np.zeros((len(x), 6))
-            e = np.zeros(3)
-            e[row] = 1.0
-            jt[:, :3] = np.cross(x, e) / scale
-            jt[:, 3:] = e
-            info_tex += jt.T @ jt
-        info_prior = info_prior + info_tex / texture.sigma_m ** 2
-    delta = end @ invert_pose(start)
-    rotvec = Rotation.from_matrix(delta[:3, :3]).as_rotvec()
-    shift = delta[:3, :3] @ centre + delta[:3, 3] - centre  # motion of the centre
-    xi_icp = np.concatenate([rotvec * scale, shift])
-    total = info_icp + info_prior
-    xi = np.linalg.solve(total, info_icp @ xi_icp)
-    values, vectors = np.linalg.eigh(info_icp)
-    weakest = vectors[:, 0]
-    share = float(weakest @ info_icp @ weakest / (weakest @ total @ weakest))
-    rot = Rotation.from_rotvec(xi[:3] / scale).as_matrix()
-    fused = np.eye(4)
-    fused[:3, :3] = rot
-    fused[:3, 3] = centre + xi[3:] - rot @ centre
-    return fused @ start, share
+    return IcpResult(invert_pose(obj_from_cam), float(result.fitness), float(result.inlier_rmse),
+                     np.asarray(result.correspondence_set, np.int64).reshape(-1, 2))
 
 
 def propagate_mask(depth_m: np.ndarray, K: np.ndarray, model_points_obj: np.ndarray, ob_in_cam: np.ndarray,

@@ -28,10 +28,12 @@ import numpy as np
 from gtr.geometry import canonical_first_pose, geodesic_deg, invert_pose, is_rigid, project, transform_points
 from gtr.results import (FLAG_DENSE, FLAG_ICP_REJECTED, FLAG_LOST, FLAG_LOW_TEXTURE, FLAG_MASK_PROPAGATED,
                          FLAG_RELOCALISED, FrameResult)
-from gtr.tracking.features import (Keypoints, SiftDetector, appearance_complexity, high_pass, informative_points,
+from gtr.tracking.features import (Keypoints, SiftDetector, appearance_complexity, corner_points, high_pass,
+                                   informative_points,
                                    local_normalise, motion_information, structure_tensors, to_gray)
-from gtr.tracking.geometry3d import (ObjectModel, TexturePrior, frame_cloud, geometric_complexity, lift,
-                                     propagate_mask, refine_icp, view_cosines)
+from gtr.tracking.direct import GeometricTarget, PhotometricTarget, align, photometric_image, sample_target
+from gtr.tracking.geometry3d import (ObjectModel, frame_cloud, geometric_complexity, lift, propagate_mask, refine_icp,
+                                     view_cosines)
 from gtr.tracking.matching import DenseMatcher, match_descriptors, track_points
 from gtr.tracking.registration import register
 
@@ -65,8 +67,8 @@ class TrackerConfig:
     icp_min_fitness: float = 0.3
     icp_max_correction_deg: float = 8.0
     icp_max_correction_m: float = 0.02
-    texture_sigma_factor: float = 2.0        # texture matches' noise = factor x their RMSE (errors correlate)
-    texture_min_sigma_m: float = 0.0005
+    photometric_points: int = 3000          # keyframe pixels in the joint photometric + geometric refinement
+    photometric_blur_px: tuple[float, ...] = (4.0, 2.0, 0.8)
     complexity_radius_m: float = 0.01
     relocalise_candidates: int = 4
     relocalise_max_deviation_deg: float = 15.0
@@ -79,6 +81,7 @@ class TrackerConfig:
         if self.mode not in MODES:
             raise ValueError(f"tracker mode must be one of {MODES}, got {self.mode!r}")
         self.icp_distances_m = tuple(float(d) for d in self.icp_distances_m)
+        self.photometric_blur_px = tuple(float(b) for b in self.photometric_blur_px)
 
 
 @dataclass
@@ -93,8 +96,10 @@ class Keyframe:
     mask: np.ndarray
     keypoints: Keypoints          # all SIFT keypoints with valid depth (re-localisation)
     keypoints_xyz: np.ndarray     # [N, 3] camera frame
-    query: np.ndarray             # indices into keypoints of the informative query points
+    query_px: np.ndarray          # [Q, 2] informative query points (SIFT keypoints and corners)
+    query_xyz: np.ndarray         # [Q, 3] their camera-frame 3D points
     query_tensors: np.ndarray     # [Q, 3] structure tensors at the query points
+    photometric: PhotometricTarget  # strong-gradient pixels for the joint refinement
     low_texture: bool
     geometric_complexity: float
 
@@ -107,12 +112,12 @@ class _Frame:
     gray: np.ndarray
     track_image: np.ndarray
     dense_image: np.ndarray
+    photo_image: np.ndarray
     keypoints: Keypoints
     complexity: float
     low_texture: bool
     flags: int = 0
     timings: dict[str, float] = field(default_factory=dict)
-    texture: TexturePrior | None = None   # inlier correspondences of the coarse pose
 
 
 class OnlineTracker:
@@ -157,8 +162,8 @@ class OnlineTracker:
         last = self.keyframes[-1]
         dense = self._use_dense(frame)
         pose, visibility = self._track_against(last, frame, predicted, dense)
-        if pose is None and self.config.mode == "auto":  # the other matcher may still see the motion
-            pose, other_visibility = self._track_against(last, frame, predicted, not dense)
+        if pose is None and dense and self.config.mode == "auto":  # texture may still be enough for points
+            pose, other_visibility = self._track_against(last, frame, predicted, False)
             visibility = max(visibility, other_visibility)
         if pose is None:
             pose = self._relocalise(frame, predicted)
@@ -171,7 +176,7 @@ class OnlineTracker:
         complexity = float("nan")
         if is_keyframe or self.config.refine_all_frames:
             mark = time.perf_counter()
-            pose = self._refine(frame, pose, alternative=predicted)
+            pose = self._refine(frame, pose)
             frame.timings["refine"] = (time.perf_counter() - mark) * 1000
         if is_keyframe:
             complexity = self._add_keyframe(index, frame, pose).geometric_complexity
@@ -213,7 +218,8 @@ class OnlineTracker:
         if low:
             flags |= FLAG_LOW_TEXTURE
         frame = _Frame(rgb, depth_m, mask, gray, local_normalise(gray, self.config.normalise_sigma_px),
-                       high_pass(gray, self.config.high_pass_sigma_px), keypoints, complexity, low, flags)
+                       high_pass(gray, self.config.high_pass_sigma_px),
+                       photometric_image(gray, self.config.normalise_sigma_px), keypoints, complexity, low, flags)
         frame.timings["features"] = (time.perf_counter() - mark) * 1000
         return frame
 
@@ -233,8 +239,8 @@ class OnlineTracker:
             visibility = min(len(ref_px) / grid, 1.0)
             self._reset_chain(kf)
         else:
-            ref_px = kf.keypoints.points[kf.query]
-            src = kf.keypoints_xyz[kf.query]
+            ref_px = kf.query_px
+            src = kf.query_xyz
             predicted_px = project(transform_points(predicted @ invert_pose(kf.ob_in_cam), src), self.K)
             alive = self.chain_alive.copy()
             cur_px = self.chain_px.copy()
@@ -264,14 +270,9 @@ class OnlineTracker:
         frame.timings["solve"] = (time.perf_counter() - mark) * 1000
         if solved is None:
             return None, visibility
-        motion, inliers, rmse = solved
-        pose = motion @ kf.ob_in_cam
+        pose = solved[0] @ kf.ob_in_cam
         if not self._plausible(pose):
             return None, visibility
-        if not frame.flags & FLAG_DENSE:  # dense flow on weak texture is dragged by shading: no prior
-            sigma = cfg.texture_sigma_factor * max(rmse, cfg.texture_min_sigma_m)
-            frame.texture = TexturePrior(dst[inliers], transform_points(invert_pose(kf.ob_in_cam), src[inliers]),
-                                         sigma)
         return pose, visibility
 
     def _solve(self, src: np.ndarray, dst: np.ndarray, ref_px: np.ndarray, cur_px: np.ndarray
@@ -294,8 +295,8 @@ class OnlineTracker:
 
     def _reset_chain(self, kf: Keyframe) -> None:
         self.chain_image = kf.track_image
-        self.chain_px = kf.keypoints.points[kf.query].copy()
-        self.chain_alive = np.ones(len(kf.query), bool)
+        self.chain_px = kf.query_px.copy()
+        self.chain_alive = np.ones(len(kf.query_px), bool)
 
     def _plausible(self, pose: np.ndarray) -> bool:
         previous = self.history[-1]
@@ -326,31 +327,31 @@ class OnlineTracker:
                     return pose
         return None
 
-    def _refine(self, frame: _Frame, pose: np.ndarray, alternative: np.ndarray | None = None) -> np.ndarray:
-        """ICP on the keyframe model from ``pose`` (and from ``alternative`` when it differs by > 2°);
-        the start with the better fitness (then lower RMSE) wins, unless its correction is implausible."""
+    def _refine(self, frame: _Frame, pose: np.ndarray) -> np.ndarray:
+        """ICP on the keyframe model for correspondences, then one joint photometric (against the last
+        keyframe) + point-to-plane refinement from ``pose``; implausible corrections are rejected."""
         cfg = self.config
         frame.cloud = frame_cloud(frame.depth_m, self.K, frame.mask, cfg.voxel_m)
         if len(self.model) < 50 or len(frame.cloud.points) < 50:
             return pose
-        starts = [pose]
-        if alternative is not None and geodesic_deg(alternative[:3, :3], pose[:3, :3]) > 2.0:
-            starts.append(alternative)
-        best = None
-        for start in starts:
-            icp = refine_icp(frame.cloud, self.model, start, cfg.icp_distances_m,
-                             texture=frame.texture if start is pose else None)
-            correction_deg = geodesic_deg(icp.ob_in_cam[:3, :3], start[:3, :3])
-            correction_m = np.linalg.norm(icp.ob_in_cam[:3, 3] - start[:3, 3])
-            if icp.fitness < cfg.icp_min_fitness or correction_deg > cfg.icp_max_correction_deg \
-                    or correction_m > cfg.icp_max_correction_m:
-                continue
-            if best is None or (icp.fitness, -icp.inlier_rmse) > (best.fitness + 0.02, -best.inlier_rmse):
-                best = icp
-        if best is None:
+        icp = refine_icp(frame.cloud, self.model, pose, cfg.icp_distances_m)
+        if icp.fitness < cfg.icp_min_fitness or len(icp.pairs) < 10:
             frame.flags |= FLAG_ICP_REJECTED
             return pose
-        return best.ob_in_cam
+        geometric = GeometricTarget(np.asarray(frame.cloud.points)[icp.pairs[:, 0]],
+                                    self.model.points[icp.pairs[:, 1]],
+                                    np.asarray(self.model.cloud.normals)[icp.pairs[:, 1]])
+        # Low texture: the image term would mostly see shading, which stays put; geometry alone decides.
+        photometric = None if frame.low_texture else self.keyframes[-1].photometric
+        result = align(pose, self.K, photometric, frame.photo_image, geometric, max(icp.inlier_rmse, 5e-4),
+                       cfg.photometric_blur_px)
+        refined = result.ob_in_cam
+        correction_deg = geodesic_deg(refined[:3, :3], pose[:3, :3])
+        correction_m = np.linalg.norm(refined[:3, 3] - pose[:3, 3])
+        if correction_deg > cfg.icp_max_correction_deg or correction_m > cfg.icp_max_correction_m:
+            frame.flags |= FLAG_ICP_REJECTED
+            return pose
+        return refined
 
     def _add_keyframe(self, index: int, frame: _Frame, pose: np.ndarray) -> Keyframe:
         cfg = self.config
@@ -358,12 +359,17 @@ class OnlineTracker:
         xyz, valid = lift(frame.keypoints.points, frame.depth_m, self.K)
         keypoints = frame.keypoints.subset(valid)
         xyz = xyz[valid]
-        informative = informative_points(keypoints.points, frame.gray, frame.mask, cfg.min_silhouette_px,
-                                         cfg.min_eigen_ratio)
-        query = np.flatnonzero(informative)[: cfg.max_query_points]
-        tensors = structure_tensors(frame.gray, keypoints.points[query])
-        kf = Keyframe(index, pose.copy(), frame.track_image, frame.dense_image, frame.depth_m, frame.mask, keypoints, xyz, query,
-                      tensors, frame.low_texture, geometric_complexity(cloud, cfg.complexity_radius_m))
+        candidates = _unique_points(np.concatenate([keypoints.points, corner_points(frame.gray, frame.mask,
+                                                                                     cfg.max_query_points)]))
+        query_xyz, valid = lift(candidates, frame.depth_m, self.K)
+        valid &= informative_points(candidates, frame.gray, frame.mask, cfg.min_silhouette_px, cfg.min_eigen_ratio)
+        query_px = candidates[valid][: cfg.max_query_points]
+        query_xyz = query_xyz[valid][: cfg.max_query_points]
+        tensors = structure_tensors(frame.gray, query_px)
+        kf = Keyframe(index, pose.copy(), frame.track_image, frame.dense_image, frame.depth_m, frame.mask, keypoints,
+                      xyz, query_px, query_xyz, tensors,
+                      sample_target(frame.photo_image, frame.depth_m, frame.mask, self.K, pose, cfg.photometric_points),
+                      frame.low_texture, geometric_complexity(cloud, cfg.complexity_radius_m))
         self.keyframes.append(kf)
         self.model.add(cloud, pose)
         self._reset_chain(kf)
@@ -375,3 +381,12 @@ class OnlineTracker:
         return FrameResult(ob_in_cam=pose, keyframe=keyframe, appearance_complexity=frame.complexity,
                            geometric_complexity=complexity, flags=frame.flags, timings_ms=dict(frame.timings),
                            mask=frame.mask)
+
+
+def _unique_points(points: np.ndarray, min_distance_px: float = 2.0) -> np.ndarray:
+    """Drop points within ``min_distance_px`` of an earlier one (SIFT repeats a keypoint per orientation)."""
+    if len(points) == 0:
+        return points
+    cells = np.round(points / min_distance_px).astype(np.int64)
+    _, first = np.unique(cells, axis=0, return_index=True)
+    return points[np.sort(first)]

@@ -1,0 +1,226 @@
+"""Joint photometric + geometric pose refinement (Gauss–Newton over one 6-DoF pose).
+
+Two kinds of residual constrain the current frame's pose ``ob_in_cam``:
+
+* photometric — keyframe pixels with strong gradients, lifted with the keyframe depth and warped
+  into the current frame through the candidate pose, compared in a locally normalised intensity
+  space (shading does not turn with the object, so raw intensities would vote for "no motion";
+  DESIGN §6). The warp is exact (per-pixel depth), so unlike patch tracking it has no
+  foreshortening bias on curved surfaces;
+* geometric — point-to-plane distances of the frame's points to the fused keyframe model, on the
+  correspondences found by ICP.
+
+Each kind is weighted by its own noise level, so each decides the directions it constrains: the
+spin of a can about its axis comes from its print, the rest from its shape. Perturbations are
+left-multiplied in the camera frame: P' = exp(ξ) · P with ξ = (ω, v).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from gtr.geometry import invert_pose, transform_points
+
+
+@dataclass
+class PhotometricTarget:
+    """Sampled keyframe pixels [M, 2] (u, v) with camera-frame points [M, 3] (keyframe camera), the
+    keyframe's locally normalised image and its pose."""
+
+    pixels: np.ndarray
+    points_cam: np.ndarray
+    image: np.ndarray
+    kf_ob_in_cam: np.ndarray
+
+    def intensities(self, blur_sigma_px: float) -> np.ndarray:
+        """[M] keyframe intensities at the sampled pixels, after a Gaussian blur of σ (0 = none)."""
+        image = cv2.GaussianBlur(self.image, (0, 0), blur_sigma_px) if blur_sigma_px > 0 else self.image
+        return image[self.pixels[:, 1], self.pixels[:, 0]]
+
+    def __len__(self) -> int:
+        return len(self.points_cam)
+
+
+@dataclass
+class GeometricTarget:
+    """ICP correspondences: current-frame points [G, 3] (camera), model points and normals (object)."""
+
+    points_cam: np.ndarray
+    model_points: np.ndarray
+    model_normals: np.ndarray
+
+
+@dataclass
+class AlignResult:
+    ob_in_cam: np.ndarray
+    iterations: int
+    photometric_rmse: float
+    geometric_rmse_m: float
+    information: np.ndarray   # [6, 6] at the solution, (ω, v) in the camera frame
+
+
+def photometric_image(gray: np.ndarray, sigma_px: float = 2.0) -> np.ndarray:
+    """Locally normalised float32 intensity: (I − μ) / σ over a Gaussian window."""
+    image = gray.astype(np.float32)
+    mean = cv2.GaussianBlur(image, (0, 0), sigma_px)
+    std = np.sqrt(cv2.GaussianBlur((image - mean) ** 2, (0, 0), sigma_px)) + 2.0
+    return (image - mean) / std
+
+
+def sample_target(image: np.ndarray, depth_m: np.ndarray, mask: np.ndarray, K: np.ndarray, kf_ob_in_cam: np.ndarray,
+                  max_points: int = 3000, erode_px: int = 4, max_depth_step_m: float = 0.004, seed: int = 0
+                  ) -> PhotometricTarget:
+    """Keyframe pixels with the strongest gradients inside the (eroded) mask, away from depth edges."""
+    inner = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8), iterations=erode_px) > 0
+    depth = depth_m.astype(np.float32)
+    step = cv2.dilate(depth, np.ones((3, 3), np.uint8)) - cv2.erode(np.where(depth > 0, depth, 1e3), np.ones((3, 3),
+                                                                                                         np.uint8))
+    gx = cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(image, cv2.CV_32F, 0, 1, ksize=3)
+    magnitude = np.hypot(gx, gy)
+    candidates = inner & (depth > 0) & (step < max_depth_step_m)
+    v, u = np.nonzero(candidates)
+    if len(u) == 0:
+        return PhotometricTarget(np.zeros((0, 2), np.int64), np.zeros((0, 3)), image, kf_ob_in_cam)
+    strength = magnitude[v, u]
+    keep = strength >= np.percentile(strength, 50)
+    u, v = u[keep], v[keep]
+    if len(u) > max_points:
+        pick = np.sort(np.random.default_rng(seed).choice(len(u), max_points, replace=False))
+        u, v = u[pick], v[pick]
+    z = depth[v, u].astype(np.float64)
+    points = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
+    return PhotometricTarget(np.stack([u, v], axis=1), points, image, kf_ob_in_cam.copy())
+
+
+def _bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return cv2.remap(image, u.astype(np.float32).reshape(1, -1), v.astype(np.float32).reshape(1, -1),
+                     cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel()
+
+
+def _exp(xi: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(xi[:3]).as_matrix()
+    T[:3, 3] = xi[3:]
+    return T
+
+
+def _skew_rows(points: np.ndarray) -> np.ndarray:
+    """[N, 3, 3] of −[p]× (the derivative of ω × p with respect to ω)."""
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    zero = np.zeros_like(x)
+    return -np.stack([np.stack([zero, -z, y], 1), np.stack([z, zero, -x], 1), np.stack([-y, x, zero], 1)], 1)
+
+
+def photometric_terms(pose: np.ndarray, target: PhotometricTarget, target_intensity: np.ndarray, image: np.ndarray,
+                      grad_x: np.ndarray, grad_y: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Residuals [M'] and Jacobians [M', 6] of the photometric term at ``pose`` (visible points only)."""
+    h, w = image.shape
+    points = transform_points(pose @ invert_pose(target.kf_ob_in_cam), target.points_cam)
+    z = points[:, 2]
+    safe = np.maximum(z, 1e-6)
+    u = K[0, 0] * points[:, 0] / safe + K[0, 2]
+    v = K[1, 1] * points[:, 1] / safe + K[1, 2]
+    visible = (z > 1e-3) & (u >= 1) & (u < w - 2) & (v >= 1) & (v < h - 2)
+    points, u, v, z = points[visible], u[visible], v[visible], z[visible]
+    residual = _bilinear(image, u, v) - target_intensity[visible]
+    gx, gy = _bilinear(grad_x, u, v), _bilinear(grad_y, u, v)
+    du = np.stack([K[0, 0] / z, np.zeros_like(z), -K[0, 0] * points[:, 0] / z ** 2], 1)
+    dv = np.stack([np.zeros_like(z), K[1, 1] / z, -K[1, 1] * points[:, 1] / z ** 2], 1)
+    d_image = gx[:, None] * du + gy[:, None] * dv                      # dI/dY [M, 3]
+    jac = np.concatenate([np.einsum("ni,nij->nj", d_image, _skew_rows(points)), d_image], axis=1)
+    return residual, jac
+
+
+def geometric_terms(pose: np.ndarray, target: GeometricTarget, step: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """Point-to-plane residuals [G] (metres) and their Jacobians [G, 6] (central differences)."""
+
+    def residual(p: np.ndarray) -> np.ndarray:
+        moved = transform_points(invert_pose(p), target.points_cam) - target.model_points
+        return (moved * target.model_normals).sum(axis=1)
+
+    base = residual(pose)
+    jac = np.empty((len(base), 6))
+    for k in range(6):
+        delta = np.zeros(6)
+        delta[k] = step
+        jac[:, k] = (residual(_exp(delta) @ pose) - residual(_exp(-delta) @ pose)) / (2 * step)
+    return base, jac
+
+
+def _huber_weights(residual: np.ndarray, scale: float) -> np.ndarray:
+    a = np.abs(residual) / max(scale, 1e-12)
+    return np.where(a <= 1.345, 1.0, 1.345 / np.maximum(a, 1e-12))
+
+
+def align(pose: np.ndarray, K: np.ndarray, photometric: PhotometricTarget | None, gray: np.ndarray | None,
+          geometric: GeometricTarget | None, geometric_sigma_m: float,
+          blur_levels: tuple[float, ...] = (4.0, 2.0, 0.8), iterations: int = 8) -> AlignResult:
+    """Refine ``pose`` (ob_in_cam of the current frame) by Levenberg–Marquardt on both residual kinds.
+
+    ``gray`` is the current frame's locally normalised image (``photometric_image``); the target was
+    sampled from the keyframe's. Each level blurs both by its σ (coarse to fine, larger basin first).
+    A step that raises the robust cost is undone and the damping raised, so the estimate never
+    gets worse than its start.
+    """
+    pose = np.asarray(pose, np.float64).copy()
+    use_photo = photometric is not None and gray is not None and len(photometric) >= 50
+    use_geo = geometric is not None and len(geometric.points_cam) >= 10
+    total = 0
+    info = np.zeros((6, 6))
+    photo_rmse = geo_rmse = float("nan")
+    for sigma in (blur_levels if use_photo else (0.0,)):
+        if use_photo:
+            image = cv2.GaussianBlur(gray, (0, 0), sigma) if sigma > 0 else gray
+            grad_x = cv2.Sobel(image, cv2.CV_32F, 1, 0, ksize=3) / 8.0
+            grad_y = cv2.Sobel(image, cv2.CV_32F, 0, 1, ksize=3) / 8.0
+            level_intensity = photometric.intensities(sigma)  # the keyframe at the same blur
+        scales: dict[str, float] = {}
+
+        def system(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float, float]:
+            H, g, cost, rp, rg = np.zeros((6, 6)), np.zeros(6), 0.0, float("nan"), float("nan")
+            if use_photo:
+                r, J = photometric_terms(p, photometric, level_intensity, image, grad_x, grad_y, K)
+                if len(r) >= 50:
+                    scale = scales.setdefault("p", max(1.4826 * float(np.median(np.abs(r))), 0.05))
+                    w = _huber_weights(r, scale) / scale ** 2
+                    # Points that left the image are charged as if at the Huber threshold.
+                    missing = len(photometric) - len(r)
+                    H += (J * w[:, None]).T @ J
+                    g += (J * w[:, None]).T @ r
+                    cost += float((w * r ** 2).sum()) + missing * 1.345 ** 2
+                    rp = float(np.sqrt(np.mean(r ** 2)))
+            if use_geo:
+                r, J = geometric_terms(p, geometric)
+                w = _huber_weights(r, geometric_sigma_m) / geometric_sigma_m ** 2
+                H += (J * w[:, None]).T @ J
+                g += (J * w[:, None]).T @ r
+                cost += float((w * r ** 2).sum())
+                rg = float(np.sqrt(np.mean(r ** 2)))
+            return H, g, cost, rp, rg
+
+        H, g, cost, photo_rmse, geo_rmse = system(pose)
+        lam = 1e-4
+        for _ in range(iterations):
+            total += 1
+            diag = np.diag(np.diag(H)) + np.eye(6) * 1e-9
+            delta = -np.linalg.solve(H + lam * diag, g)
+            trial = _exp(delta) @ pose
+            H_t, g_t, cost_t, rp_t, rg_t = system(trial)
+            if cost_t <= cost:
+                pose, H, g, cost, photo_rmse, geo_rmse = trial, H_t, g_t, cost_t, rp_t, rg_t
+                lam = max(lam / 10.0, 1e-7)
+                if np.abs(delta[:3]).max() < 1e-5 and np.abs(delta[3:]).max() < 1e-6:
+                    break
+            else:
+                lam *= 10.0
+                if lam > 1e4:
+                    break
+        info = H
+    U, _, Vt = np.linalg.svd(pose[:3, :3])  # re-orthonormalise after the multiplicative updates
+    pose[:3, :3] = U @ Vt
+    return AlignResult(pose, total, photo_rmse, geo_rmse, info)
