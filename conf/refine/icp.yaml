@@ -9,3 +9,4 @@ icp_max_correction_deg: 8.0
 icp_max_correction_m: 0.02
 photometric_points: 3000
 photometric_blur_px: [4.0, 2.0, 0.8]
+anchor_points: 5.0

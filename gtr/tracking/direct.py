@@ -152,6 +152,23 @@ def geometric_terms(pose: np.ndarray, target: GeometricTarget, step: float = 1e-
     return base, jac
 
 
+def anchor_terms(pose: np.ndarray, start: np.ndarray, anchors_obj: np.ndarray, step: float = 1e-6
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Residuals [3A] (metres) of object points moved away from where ``start`` puts them, and Jacobians."""
+    target = transform_points(start, anchors_obj)
+
+    def residual(p: np.ndarray) -> np.ndarray:
+        return (transform_points(p, anchors_obj) - target).ravel()
+
+    base = residual(pose)
+    jac = np.empty((len(base), 6))
+    for k in range(6):
+        delta = np.zeros(6)
+        delta[k] = step
+        jac[:, k] = (residual(_exp(delta) @ pose) - residual(_exp(-delta) @ pose)) / (2 * step)
+    return base, jac
+
+
 def _huber_weights(residual: np.ndarray, scale: float) -> np.ndarray:
     a = np.abs(residual) / max(scale, 1e-12)
     return np.where(a <= 1.345, 1.0, 1.345 / np.maximum(a, 1e-12))
@@ -159,15 +176,20 @@ def _huber_weights(residual: np.ndarray, scale: float) -> np.ndarray:
 
 def align(pose: np.ndarray, K: np.ndarray, photometric: PhotometricTarget | None, gray: np.ndarray | None,
           geometric: GeometricTarget | None, geometric_sigma_m: float,
-          blur_levels: tuple[float, ...] = (4.0, 2.0, 0.8), iterations: int = 8) -> AlignResult:
+          blur_levels: tuple[float, ...] = (4.0, 2.0, 0.8), iterations: int = 8,
+          anchors_obj: np.ndarray | None = None, anchor_points: float = 5.0) -> AlignResult:
     """Refine ``pose`` (ob_in_cam of the current frame) by Levenberg–Marquardt on both residual kinds.
 
     ``gray`` is the current frame's locally normalised image (``photometric_image``); the target was
     sampled from the keyframe's. Each level blurs both by its σ (coarse to fine, larger basin first).
     A step that raises the robust cost is undone and the damping raised, so the estimate never
-    gets worse than its start.
+    gets worse than its start. ``anchors_obj`` (object-frame points, e.g. the model's bounding-box
+    corners) tie the pose weakly to its start — worth ``anchor_points`` geometric correspondences in
+    all — so that a direction neither residual constrains (a can's spin with no print in view)
+    keeps its initial value instead of following the partial view's boundary.
     """
     pose = np.asarray(pose, np.float64).copy()
+    start = pose.copy()
     use_photo = photometric is not None and gray is not None and len(photometric) >= 50
     use_geo = geometric is not None and len(geometric.points_cam) >= 10
     total = 0
@@ -201,6 +223,12 @@ def align(pose: np.ndarray, K: np.ndarray, photometric: PhotometricTarget | None
                 g += (J * w[:, None]).T @ r
                 cost += float((w * r ** 2).sum())
                 rg = float(np.sqrt(np.mean(r ** 2)))
+            if anchors_obj is not None and len(anchors_obj):
+                r, J = anchor_terms(p, start, anchors_obj)
+                w = anchor_points / len(anchors_obj) / geometric_sigma_m ** 2
+                H += w * J.T @ J
+                g += w * J.T @ r
+                cost += w * float(r @ r)
             return H, g, cost, rp, rg
 
         H, g, cost, photo_rmse, geo_rmse = system(pose)

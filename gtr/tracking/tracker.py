@@ -69,6 +69,7 @@ class TrackerConfig:
     icp_max_correction_m: float = 0.02
     photometric_points: int = 3000          # keyframe pixels in the joint photometric + geometric refinement
     photometric_blur_px: tuple[float, ...] = (4.0, 2.0, 0.8)
+    anchor_points: float = 5.0              # weak tie of the refinement to its start (unobservable directions)
     complexity_radius_m: float = 0.01
     relocalise_candidates: int = 4
     relocalise_max_deviation_deg: float = 15.0
@@ -76,6 +77,7 @@ class TrackerConfig:
     static_track_px: float = 1.0            # a track that moved less than this since its keyframe is "static"
     min_motion_deg: float = 0.5             # a moving cluster must imply at least this rotation ...
     min_motion_m: float = 0.002             # ... or this translation relative to the keyframe
+    min_contradiction_deg: float = 3.0      # predicted turn above which "much less turn" is distrusted
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -266,7 +268,7 @@ class OnlineTracker:
         frame.timings["match"] = (time.perf_counter() - mark) * 1000
         mark = time.perf_counter()
         src, dst = src[good], dst[good]
-        solved = self._solve(src, dst, ref_px[good], cur_px[good])
+        solved = self._solve(src, dst, ref_px[good], cur_px[good], predicted @ invert_pose(kf.ob_in_cam))
         frame.timings["solve"] = (time.perf_counter() - mark) * 1000
         if solved is None:
             return None, visibility
@@ -275,10 +277,12 @@ class OnlineTracker:
             return None, visibility
         return pose, visibility
 
-    def _solve(self, src: np.ndarray, dst: np.ndarray, ref_px: np.ndarray, cur_px: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, float] | None:
+    def _solve(self, src: np.ndarray, dst: np.ndarray, ref_px: np.ndarray, cur_px: np.ndarray,
+               predicted_motion: np.ndarray) -> tuple[np.ndarray, np.ndarray, float] | None:
         """Relative motion keyframe -> frame from 3D-3D matches, preferring a consistent moving cluster.
 
+        A consensus of static tracks is no evidence when the motion prediction says they should have
+        moved (rotation-invariant texture on a turning object): then the frame has no reliable answer.
         Returns (4x4 motion, indices of its inliers, their RMSE in metres), or None.
         """
         cfg = self.config
@@ -291,7 +295,18 @@ class OnlineTracker:
                                    or np.linalg.norm(motion[:3, 3]) >= cfg.min_motion_m):
                 return motion, subset[result.inliers], result.inlier_rmse
         result = register(src, dst, noise_bound=cfg.noise_bound_m, min_inliers=cfg.min_inliers)
-        return (result.transformation, result.inliers, result.inlier_rmse) if result.success else None
+        if not result.success:
+            return None
+        if self._static_contradiction(result.transformation, predicted_motion):
+            return None
+        return result.transformation, result.inliers, result.inlier_rmse
+
+    def _static_contradiction(self, motion: np.ndarray, predicted_motion: np.ndarray) -> bool:
+        """The answer turns the object much less than the motion prediction does (relative to the same
+        keyframe): the signature of rotation-invariant texture voting for "no rotation"."""
+        expected = geodesic_deg(predicted_motion[:3, :3], np.eye(3))
+        found = geodesic_deg(motion[:3, :3], np.eye(3))
+        return bool(expected >= self.config.min_contradiction_deg and found < 0.5 * expected)
 
     def _reset_chain(self, kf: Keyframe) -> None:
         self.chain_image = kf.track_image
@@ -316,9 +331,11 @@ class OnlineTracker:
             if len(pairs) < self.config.min_inliers:
                 continue
             pairs = pairs[ok_all[pairs[:, 1]]]
-            result = register(kf.keypoints_xyz[pairs[:, 0]], dst_all[pairs[:, 1]],
-                              noise_bound=self.config.noise_bound_m, min_inliers=2 * self.config.min_inliers)
-            if result.success:
+            src = kf.keypoints_xyz[pairs[:, 0]]
+            result = register(src, dst_all[pairs[:, 1]], noise_bound=self.config.noise_bound_m,
+                              min_inliers=2 * self.config.min_inliers)
+            if result.success and not self._static_contradiction(result.transformation,
+                                                                 predicted @ invert_pose(kf.ob_in_cam)):
                 pose = result.transformation @ kf.ob_in_cam
                 # Repeated print (the same word twice on a label) can fake a rigid cluster: the answer must
                 # also agree with the motion prediction.
@@ -343,8 +360,9 @@ class OnlineTracker:
                                     np.asarray(self.model.cloud.normals)[icp.pairs[:, 1]])
         # Low texture: the image term would mostly see shading, which stays put; geometry alone decides.
         photometric = None if frame.low_texture else self.keyframes[-1].photometric
+        corners = np.asarray(self.model.cloud.get_axis_aligned_bounding_box().get_box_points())
         result = align(pose, self.K, photometric, frame.photo_image, geometric, max(icp.inlier_rmse, 5e-4),
-                       cfg.photometric_blur_px)
+                       cfg.photometric_blur_px, anchors_obj=corners, anchor_points=cfg.anchor_points)
         refined = result.ob_in_cam
         correction_deg = geodesic_deg(refined[:3, :3], pose[:3, :3])
         correction_m = np.linalg.norm(refined[:3, 3] - pose[:3, 3])
