@@ -1,5 +1,5 @@
-# Refinement: ICP on the fused keyframe model for correspondences, then a joint photometric (warped
-# last keyframe, locally normalised) + point-to-plane Levenberg-Marquardt on the pose
+# Refinement: ICP-style rounds on the fused keyframe model (associate, then a joint photometric (warped
+# last keyframe, locally normalised) + point-to-plane Levenberg-Marquardt on the pose)
 # (no 3DGS render-and-compare yet: that is refine=gs/auto, a later issue).
 refine_all_frames: true          # the paper refines keyframes only; false reproduces that
 voxel_m: 0.003
@@ -9,4 +9,5 @@ icp_max_correction_deg: 8.0
 icp_max_correction_m: 0.02
 photometric_points: 3000
 photometric_blur_px: [4.0, 2.0, 0.8]
+geometric_sigma_m: 0.001
 anchor_points: 5.0

@@ -1,4 +1,4 @@
-"""Depth lookups, object model, geometric complexity and ICP refinement (open3d)."""
+"""Depth lookups, the fused object model, geometric complexity, model association, mask propagation."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import open3d as o3d
+from scipy.spatial import cKDTree
 
 from gtr.geometry import invert_pose, transform_points
 
@@ -79,12 +80,25 @@ class ObjectModel:
     def __init__(self, voxel_m: float):
         self.voxel = voxel_m
         self.cloud = o3d.geometry.PointCloud()
+        self._tree: cKDTree | None = None
 
     def add(self, cloud_cam: o3d.geometry.PointCloud, ob_in_cam: np.ndarray) -> None:
         piece = o3d.geometry.PointCloud(cloud_cam)
         piece.transform(invert_pose(ob_in_cam))
         merged = self.cloud + piece
         self.cloud = merged.voxel_down_sample(self.voxel)
+        self._tree = None
+
+    @property
+    def tree(self) -> cKDTree:
+        """KD-tree over the model points (rebuilt after each ``add``)."""
+        if self._tree is None:
+            self._tree = cKDTree(self.points)
+        return self._tree
+
+    @property
+    def normals(self) -> np.ndarray:
+        return np.asarray(self.cloud.normals)
 
     @property
     def points(self) -> np.ndarray:
@@ -94,32 +108,18 @@ class ObjectModel:
         return len(self.cloud.points)
 
 
-@dataclass
-class IcpResult:
-    """``ob_in_cam`` after ICP; ``pairs`` [K, 2] index (frame cloud point, model point) inlier matches."""
+def associate(points_cam: np.ndarray, model: ObjectModel, ob_in_cam: np.ndarray, gate_m: float
+              ) -> tuple[np.ndarray, np.ndarray, float]:
+    """Nearest model point of each frame point at pose ``ob_in_cam`` within ``gate_m``.
 
-    ob_in_cam: np.ndarray
-    fitness: float
-    inlier_rmse: float
-    pairs: np.ndarray
-
-
-def refine_icp(cloud_cam: o3d.geometry.PointCloud, model: ObjectModel, ob_in_cam: np.ndarray,
-               distances_m: tuple[float, ...] = (0.01, 0.004), iterations: int = 20) -> IcpResult:
-    """Point-to-plane ICP (Tukey kernel) of the frame cloud onto the object model, from ``ob_in_cam``.
-
-    Distances are the correspondence gates of the coarse-to-fine passes (metres, ~3x then ~1.3x voxel).
+    Returns (indices of the matched frame points, indices of their model points, fitness = matched share).
     """
-    reg = o3d.pipelines.registration
-    obj_from_cam = invert_pose(ob_in_cam)
-    result = None
-    for distance in distances_m:
-        estimation = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=distance))
-        result = reg.registration_icp(cloud_cam, model.cloud, distance, obj_from_cam, estimation,
-                                      reg.ICPConvergenceCriteria(max_iteration=iterations))
-        obj_from_cam = np.asarray(result.transformation)
-    return IcpResult(invert_pose(obj_from_cam), float(result.fitness), float(result.inlier_rmse),
-                     np.asarray(result.correspondence_set, np.int64).reshape(-1, 2))
+    if len(points_cam) == 0 or len(model) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), 0.0
+    distance, index = model.tree.query(transform_points(invert_pose(ob_in_cam), points_cam),
+                                       distance_upper_bound=gate_m)
+    matched = np.flatnonzero(np.isfinite(distance))
+    return matched, index[matched], len(matched) / len(points_cam)
 
 
 def propagate_mask(depth_m: np.ndarray, K: np.ndarray, model_points_obj: np.ndarray, ob_in_cam: np.ndarray,

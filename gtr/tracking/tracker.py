@@ -32,7 +32,7 @@ from gtr.tracking.features import (Keypoints, SiftDetector, appearance_complexit
                                    informative_points,
                                    local_normalise, motion_information, structure_tensors, to_gray)
 from gtr.tracking.direct import GeometricTarget, PhotometricTarget, align, photometric_image, sample_target
-from gtr.tracking.geometry3d import (ObjectModel, frame_cloud, geometric_complexity, lift, propagate_mask, refine_icp,
+from gtr.tracking.geometry3d import (ObjectModel, associate, frame_cloud, geometric_complexity, lift, propagate_mask,
                                      view_cosines)
 from gtr.tracking.matching import DenseMatcher, match_descriptors, track_points
 from gtr.tracking.registration import register
@@ -69,6 +69,7 @@ class TrackerConfig:
     icp_max_correction_m: float = 0.02
     photometric_points: int = 3000          # keyframe pixels in the joint photometric + geometric refinement
     photometric_blur_px: tuple[float, ...] = (4.0, 2.0, 0.8)
+    geometric_sigma_m: float = 0.001        # point-to-plane noise of the refinement
     anchor_points: float = 5.0              # weak tie of the refinement to its start (unobservable directions)
     complexity_radius_m: float = 0.01
     relocalise_candidates: int = 4
@@ -345,25 +346,34 @@ class OnlineTracker:
         return None
 
     def _refine(self, frame: _Frame, pose: np.ndarray) -> np.ndarray:
-        """ICP on the keyframe model for correspondences, then one joint photometric (against the last
-        keyframe) + point-to-plane refinement from ``pose``; implausible corrections are rejected."""
+        """ICP-style rounds on the keyframe model — associate at the current estimate, then one joint
+        photometric (against the last keyframe) + point-to-plane Levenberg–Marquardt — from ``pose``.
+
+        Correspondences are re-found only between rounds, not inside the solver, so that directions the
+        geometry cannot see are not dragged by the partial view's boundary; implausible corrections
+        are rejected.
+        """
         cfg = self.config
         frame.cloud = frame_cloud(frame.depth_m, self.K, frame.mask, cfg.voxel_m)
-        if len(self.model) < 50 or len(frame.cloud.points) < 50:
+        points = np.asarray(frame.cloud.points)
+        if len(self.model) < 50 or len(points) < 50:
             return pose
-        icp = refine_icp(frame.cloud, self.model, pose, cfg.icp_distances_m)
-        if icp.fitness < cfg.icp_min_fitness or len(icp.pairs) < 10:
-            frame.flags |= FLAG_ICP_REJECTED
-            return pose
-        geometric = GeometricTarget(np.asarray(frame.cloud.points)[icp.pairs[:, 0]],
-                                    self.model.points[icp.pairs[:, 1]],
-                                    np.asarray(self.model.cloud.normals)[icp.pairs[:, 1]])
         # Low texture: the image term would mostly see shading, which stays put; geometry alone decides.
-        photometric = None if frame.low_texture else self.keyframes[-1].photometric
+        # Lost: no texture evidence supports the start, so the image term would only pull toward "still".
+        use_image = not (frame.low_texture or frame.flags & FLAG_LOST)
+        photometric = self.keyframes[-1].photometric if use_image else None
         corners = np.asarray(self.model.cloud.get_axis_aligned_bounding_box().get_box_points())
-        result = align(pose, self.K, photometric, frame.photo_image, geometric, max(icp.inlier_rmse, 5e-4),
-                       cfg.photometric_blur_px, anchors_obj=corners, anchor_points=cfg.anchor_points)
-        refined = result.ob_in_cam
+        refined = pose
+        for gate in cfg.icp_distances_m:
+            frame_idx, model_idx, fitness = associate(points, self.model, refined, gate)
+            if fitness < cfg.icp_min_fitness or len(frame_idx) < 10:
+                frame.flags |= FLAG_ICP_REJECTED
+                return pose
+            geometric = GeometricTarget(points[frame_idx], self.model.points[model_idx],
+                                        self.model.normals[model_idx])
+            result = align(refined, self.K, photometric, frame.photo_image, geometric, cfg.geometric_sigma_m,
+                           cfg.photometric_blur_px, anchors_obj=corners, anchor_points=cfg.anchor_points)
+            refined = result.ob_in_cam
         correction_deg = geodesic_deg(refined[:3, :3], pose[:3, :3])
         correction_m = np.linalg.norm(refined[:3, 3] - pose[:3, 3])
         if correction_deg > cfg.icp_max_correction_deg or correction_m > cfg.icp_max_correction_m:
