@@ -50,7 +50,7 @@ def restore_from_store(tracker: OnlineTracker, store: RunStore, start: int) -> N
     keyframes = [i for i in range(start) if results[i].keyframe]
     last = keyframes[-1]
     tracker.restore([(i, store.rgb(i), store.depth_m(i), results[i].mask, results[i].ob_in_cam) for i in keyframes],
-                    [results[i].ob_in_cam for i in range(max(last - 1, 0), last + 1)])
+                    [results[i].ob_in_cam for i in range(max(last + 1 - tracker.config.velocity_window, 0), last + 1)])
     for index in range(last + 1, start):  # replay the frames since the last keyframe
         replayed = tracker.step(store.rgb(index), store.depth_m(index), store.mask(index), index=index)
         drift = np.abs(replayed.ob_in_cam - results[index].ob_in_cam).max()

@@ -11,3 +11,4 @@ photometric_points: 3000
 photometric_blur_px: [4.0, 2.0, 0.8]
 geometric_sigma_m: 0.001
 anchor_points: 5.0
+anchor_points_lost: 200.0

@@ -14,7 +14,7 @@ caps do not move in the image while the object turns): a cluster of moving track
 rigid motion cannot come from invariant texture, while a static cluster can, so when both exist the
 moving cluster wins ("prefer motion").
 
-The tracker's state after a keyframe is a pure function of the keyframes and the last two poses, so
+The tracker's state after a keyframe is a pure function of the keyframes and the last few poses, so
 ``restore`` plus a replay of the frames since the last keyframe rebuilds it exactly.
 """
 
@@ -24,6 +24,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from gtr.geometry import canonical_first_pose, geodesic_deg, invert_pose, is_rigid, project, transform_points
 from gtr.results import (FLAG_DENSE, FLAG_ICP_REJECTED, FLAG_LOST, FLAG_LOW_TEXTURE, FLAG_MASK_PROPAGATED,
@@ -70,9 +71,11 @@ class TrackerConfig:
     photometric_points: int = 3000          # keyframe pixels in the joint photometric + geometric refinement
     photometric_blur_px: tuple[float, ...] = (4.0, 2.0, 0.8)
     geometric_sigma_m: float = 0.001        # point-to-plane noise of the refinement
+    anchor_points_lost: float = 200.0
     anchor_points: float = 5.0              # weak tie of the refinement to its start (unobservable directions)
     complexity_radius_m: float = 0.01
     relocalise_candidates: int = 4
+    velocity_window: int = 5                # poses averaged by the constant-velocity prediction
     relocalise_max_deviation_deg: float = 15.0
     refine_all_frames: bool = True          # ICP on every frame (the paper refines keyframes only)
     static_track_px: float = 1.0            # a track that moved less than this since its keyframe is "static"
@@ -187,28 +190,37 @@ class OnlineTracker:
             pose = self.history[-1].copy()
             frame.flags |= FLAG_LOST
         self.history.append(pose)
-        self.history = self.history[-2:]
+        self.history = self.history[-self.config.velocity_window:]
         return self._result(frame, pose, is_keyframe, complexity, start)
 
     def predict(self) -> np.ndarray:
-        """Constant-velocity prediction of the next pose from the last two."""
+        """Constant-velocity prediction of the next pose: the mean per-frame motion over the last
+        ``velocity_window`` poses (one noisy pose would otherwise set the velocity)."""
         if len(self.history) < 2:
             return self.history[-1].copy()
-        motion = self.history[-1] @ invert_pose(self.history[-2])
-        return motion @ self.history[-1]
+        steps = len(self.history) - 1
+        motion = self.history[-1] @ invert_pose(self.history[0])  # camera-frame motion over the window
+        rotvec = Rotation.from_matrix(motion[:3, :3]).as_rotvec() / steps
+        step = np.eye(4)
+        step[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
+        # The object centre's per-frame displacement, applied about the current centre.
+        centre_now, centre_then = self.history[-1][:3, 3], self.history[0][:3, 3]
+        step[:3, 3] = centre_now + (centre_now - centre_then) / steps - step[:3, :3] @ centre_now
+        return step @ self.history[-1]
 
     def restore(self, keyframes: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
                 recent_poses: list[np.ndarray]) -> None:
         """Rebuild the state right after the last stored keyframe.
 
         ``keyframes``: ``(index, rgb, depth_m, mask, ob_in_cam)`` of every keyframe, in order;
-        ``recent_poses``: the poses of the frame before the last keyframe and of the last keyframe.
+        ``recent_poses``: the poses of the frames up to and including the last keyframe (the last
+        ``velocity_window`` are kept).
         Then ``step`` the frames after the last keyframe again to reach the exact state of the run.
         """
         self.keyframes, self.model, self.history = [], ObjectModel(self.config.voxel_m), []
         for index, rgb, depth_m, mask, pose in keyframes:
             self._add_keyframe(index, self._prepare(rgb, depth_m, mask, 0), np.asarray(pose, np.float64))
-        self.history = [np.asarray(p, np.float64) for p in recent_poses[-2:]]
+        self.history = [np.asarray(p, np.float64) for p in recent_poses[-self.config.velocity_window:]]
         self.frames_seen = keyframes[-1][0] + 1 if keyframes else 0
 
     # ----------------------------------------------------------------------------- stages
@@ -371,8 +383,10 @@ class OnlineTracker:
                 return pose
             geometric = GeometricTarget(points[frame_idx], self.model.points[model_idx],
                                         self.model.normals[model_idx])
+            # A lost frame's start is the motion prediction: hold it firmly where geometry is blind.
+            anchor = cfg.anchor_points_lost if frame.flags & FLAG_LOST else cfg.anchor_points
             result = align(refined, self.K, photometric, frame.photo_image, geometric, cfg.geometric_sigma_m,
-                           cfg.photometric_blur_px, anchors_obj=corners, anchor_points=cfg.anchor_points)
+                           cfg.photometric_blur_px, anchors_obj=corners, anchor_points=anchor)
             refined = result.ob_in_cam
         correction_deg = geodesic_deg(refined[:3, :3], pose[:3, :3])
         correction_m = np.linalg.norm(refined[:3, 3] - pose[:3, 3])
