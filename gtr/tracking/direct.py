@@ -136,37 +136,27 @@ def photometric_terms(pose: np.ndarray, target: PhotometricTarget, target_intens
     return residual, jac
 
 
-def geometric_terms(pose: np.ndarray, target: GeometricTarget, step: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
-    """Point-to-plane residuals [G] (metres) and their Jacobians [G, 6] (central differences)."""
+def geometric_terms(pose: np.ndarray, target: GeometricTarget) -> tuple[np.ndarray, np.ndarray]:
+    """Point-to-plane residuals [G] (metres) r = nᵀ(P⁻¹c − q) and their Jacobians [G, 6].
 
-    def residual(p: np.ndarray) -> np.ndarray:
-        moved = transform_points(invert_pose(p), target.points_cam) - target.model_points
-        return (moved * target.model_normals).sum(axis=1)
-
-    base = residual(pose)
-    jac = np.empty((len(base), 6))
-    for k in range(6):
-        delta = np.zeros(6)
-        delta[k] = step
-        jac[:, k] = (residual(_exp(delta) @ pose) - residual(_exp(-delta) @ pose)) / (2 * step)
-    return base, jac
+    With P' = exp(ξ)·P, P'⁻¹c ≈ P⁻¹(c − ω×c − v), so ∂r/∂ω = −(c × n_c) and ∂r/∂v = −n_c,
+    n_c = R·n being the model normal in the camera frame.
+    """
+    rot, trans = pose[:3, :3], pose[:3, 3]
+    in_obj = (target.points_cam - trans) @ rot
+    residual = ((in_obj - target.model_points) * target.model_normals).sum(axis=1)
+    normals_cam = target.model_normals @ rot.T
+    jac = np.concatenate([-np.cross(target.points_cam, normals_cam), -normals_cam], axis=1)
+    return residual, jac
 
 
-def anchor_terms(pose: np.ndarray, start: np.ndarray, anchors_obj: np.ndarray, step: float = 1e-6
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """Residuals [3A] (metres) of object points moved away from where ``start`` puts them, and Jacobians."""
-    target = transform_points(start, anchors_obj)
-
-    def residual(p: np.ndarray) -> np.ndarray:
-        return (transform_points(p, anchors_obj) - target).ravel()
-
-    base = residual(pose)
-    jac = np.empty((len(base), 6))
-    for k in range(6):
-        delta = np.zeros(6)
-        delta[k] = step
-        jac[:, k] = (residual(_exp(delta) @ pose) - residual(_exp(-delta) @ pose)) / (2 * step)
-    return base, jac
+def anchor_terms(pose: np.ndarray, start: np.ndarray, anchors_obj: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Residuals [3A] (metres) of object points moved away from where ``start`` puts them, and Jacobians:
+    with y = P·x, exp(ξ)·y ≈ y + ω×y + v, so ∂/∂ω = −[y]× and ∂/∂v = I."""
+    moved = transform_points(pose, anchors_obj)
+    residual = (moved - transform_points(start, anchors_obj)).ravel()
+    jac = np.concatenate([_skew_rows(moved), np.broadcast_to(np.eye(3), (len(moved), 3, 3))], axis=2)
+    return residual, jac.reshape(-1, 6)
 
 
 def _huber_weights(residual: np.ndarray, scale: float) -> np.ndarray:

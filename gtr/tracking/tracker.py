@@ -376,7 +376,7 @@ class OnlineTracker:
         photometric = self.keyframes[-1].photometric if use_image else None
         corners = np.asarray(self.model.cloud.get_axis_aligned_bounding_box().get_box_points())
         refined = pose
-        for gate in cfg.icp_distances_m:
+        for round_index, gate in enumerate(cfg.icp_distances_m):
             frame_idx, model_idx, fitness = associate(points, self.model, refined, gate)
             if fitness < cfg.icp_min_fitness or len(frame_idx) < 10:
                 frame.flags |= FLAG_ICP_REJECTED
@@ -385,8 +385,10 @@ class OnlineTracker:
                                         self.model.normals[model_idx])
             # A lost frame's start is the motion prediction: hold it firmly where geometry is blind.
             anchor = cfg.anchor_points_lost if frame.flags & FLAG_LOST else cfg.anchor_points
+            # Coarse-to-fine image levels in the first round; later rounds only polish at the finest.
+            levels = cfg.photometric_blur_px if round_index == 0 else cfg.photometric_blur_px[-1:]
             result = align(refined, self.K, photometric, frame.photo_image, geometric, cfg.geometric_sigma_m,
-                           cfg.photometric_blur_px, anchors_obj=corners, anchor_points=anchor)
+                           levels, anchors_obj=corners, anchor_points=anchor)
             refined = result.ob_in_cam
         correction_deg = geodesic_deg(refined[:3, :3], pose[:3, :3])
         correction_m = np.linalg.norm(refined[:3, 3] - pose[:3, 3])
