@@ -167,6 +167,8 @@ class OnlineTracker:
         frame = self._prepare(rgb, depth_m, mask, flags)
         last = self.keyframes[-1]
         dense = self._use_dense(frame)
+        if dense and self.config.mode == "auto" and self.chain_alive.sum() >= 3 * self.config.min_inliers:
+            dense = False  # low texture by the count, but enough live query tracks: they are more precise
         pose, visibility = self._track_against(last, frame, predicted, dense)
         if pose is None and dense and self.config.mode == "auto":  # texture may still be enough for points
             pose, other_visibility = self._track_against(last, frame, predicted, False)
