@@ -18,6 +18,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from gtr.io.sequence import open_sequence
 from gtr.synth.generate import SynthSpec, generate_sequence
+from gtr.synth.trajectory import TurntableTrajectory
 from storage.store import RunStore
 from gtr.metrics.report import evaluate_run
 from workflows.ingest import ingest_sequence
@@ -31,8 +32,9 @@ log = logging.getLogger("gtr")
 def synth_spec(cfg: DictConfig) -> SynthSpec:
     """The SynthSpec of the ``synth`` config group."""
     s = cfg.synth
+    trajectory = TurntableTrajectory(turn_deg=float(s.get("turn_deg", 360.0)), tilt_deg=float(s.get("tilt_deg", 110.0)))
     return SynthSpec(object=str(s.object), frames=int(s.frames), seed=int(s.seed), noise=str(s.noise),
-                     width=int(s.width), height=int(s.height), ycb_dir=cfg.ycb_dir)
+                     width=int(s.width), height=int(s.height), ycb_dir=cfg.ycb_dir, trajectory=trajectory)
 
 
 def resolve_input(cfg: DictConfig, out_dir: Path) -> Path:

@@ -5,3 +5,5 @@ seed: 0
 noise: none
 width: 640
 height: 480
+turn_deg: 360.0    # turntable yaw over the first 3/4 of the frames
+tilt_deg: 110.0    # then a tilt that shows the bottom

@@ -1,7 +1,9 @@
 # The synthetic sequence generated for input=demo (and the defaults of `gtr synth`).
 object: box        # box | can | bottle | spray | drill | dino | ycb:CrackerBox | ycb:MustardBottle | ...
-frames: 60
+frames: 120
 seed: 0
 noise: none        # none | real
 width: 640
 height: 480
+turn_deg: 360.0    # turntable yaw over the first 3/4 of the frames
+tilt_deg: 110.0    # then a tilt that shows the bottom

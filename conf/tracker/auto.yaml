@@ -25,4 +25,5 @@ min_contradiction_deg: 3.0
 complexity_radius_m: 0.01
 relocalise_candidates: 4
 velocity_window: 5
+min_keyframe_pixels: 200
 relocalise_max_deviation_deg: 15.0

@@ -1,6 +1,6 @@
 """Turntable-then-tilt object trajectories (object-in-camera poses).
 
-The object spins 360° about its up axis on a virtual turntable over the first ``turn_fraction`` of
+The object spins ``turn_deg`` (360°) about its up axis on a virtual turntable over the first ``turn_fraction`` of
 the frames, then tilts away from the camera so that its bottom comes into view. The camera looks
 down at the turntable by ``pitch_deg``; the object centre sits ``distance_m`` in front of the camera
 and drifts by a few centimetres so that translation is exercised too.
@@ -23,6 +23,7 @@ class TurntableTrajectory:
     tilt_deg: float = 110.0
     drift_m: tuple[float, float, float] = (0.02, 0.01, 0.02)
     start_yaw_deg: float = 20.0
+    turn_deg: float = 360.0          # total turntable yaw (short test sequences turn less)
 
     def table_in_cam(self) -> np.ndarray:
         """3x3 rotation of the turntable frame (z up, x = camera x) in the camera frame."""
@@ -35,7 +36,7 @@ class TurntableTrajectory:
         """(yaw, tilt) in radians for each frame."""
         index = np.arange(n_frames, dtype=np.float64)
         n_turn = max(1, int(round(self.turn_fraction * n_frames)))
-        yaw = 2 * np.pi * np.clip(index / n_turn, 0.0, 1.0)
+        yaw = np.radians(self.turn_deg) * np.clip(index / n_turn, 0.0, 1.0)
         rest = max(1, n_frames - 1 - n_turn)
         progress = np.clip((index - n_turn) / rest, 0.0, 1.0)
         smooth = progress * progress * (3.0 - 2.0 * progress)

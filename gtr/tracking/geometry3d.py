@@ -57,6 +57,8 @@ def frame_cloud(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray, voxel_m: f
     z = depth_m[v, u].astype(np.float64)
     points = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).voxel_down_sample(voxel_m)
+    if len(cloud.points) < 10:
+        return o3d.geometry.PointCloud()
     cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=voxel_m * 4, max_nn=30))
     cloud.orient_normals_towards_camera_location(np.zeros(3))
     return cloud

@@ -75,6 +75,7 @@ class TrackerConfig:
     anchor_points: float = 5.0              # weak tie of the refinement to its start (unobservable directions)
     complexity_radius_m: float = 0.01
     relocalise_candidates: int = 4
+    min_keyframe_pixels: int = 200          # a frame with less masked depth never becomes a keyframe
     velocity_window: int = 5                # poses averaged by the constant-velocity prediction
     relocalise_max_deviation_deg: float = 15.0
     refine_all_frames: bool = True          # ICP on every frame (the paper refines keyframes only)
@@ -181,6 +182,8 @@ class OnlineTracker:
         is_keyframe = (frame.low_texture or visibility < self.config.min_visibility
                        or geodesic_deg(pose[:3, :3], last.ob_in_cam[:3, :3]) > self.config.keyframe_rotation_deg
                        or bool(frame.flags & (FLAG_LOST | FLAG_RELOCALISED)))
+        if is_keyframe and np.count_nonzero(frame.mask & (frame.depth_m > 0)) < self.config.min_keyframe_pixels:
+            is_keyframe = False  # nothing to learn from (no depth in the mask): keep the last keyframe
         complexity = float("nan")
         if is_keyframe or self.config.refine_all_frames:
             mark = time.perf_counter()

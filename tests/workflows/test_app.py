@@ -19,7 +19,8 @@ from workflows.ingest import ingest_sequence
 
 GTR = str(Path(sys.executable).with_name("gtr"))
 TINY = ["synth.frames=5", "synth.width=160", "synth.height=120", "progress=false"]
-SHORT = ["synth.frames=16", "synth.width=320", "synth.height=240", "progress=false"]
+SHORT = ["synth.frames=16", "synth.width=320", "synth.height=240", "synth.turn_deg=60", "synth.tilt_deg=20",
+         "progress=false"]
 
 
 def run_gtr(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -44,7 +45,8 @@ def test_demo_run_tracks_through_ray_and_resumes(tmp_path):
     assert keyframes[0] == "000000" and 2 <= len(keyframes) <= 16
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["R_err_deg"] < 1.5 and metrics["T_err_mm"] < 5.0, metrics
-    assert metrics["CD_mm"] < 4.0 and metrics["F_score"] > 0.8, metrics
+    # A 60° turn sees part of the box: what is reconstructed must lie on it (precision), not cover it.
+    assert metrics["precision"] > 0.95 and np.isfinite(metrics["CD_mm"]), metrics
     timings = json.loads((out / "timings.json").read_text())
     assert {"input_s", "validate_s", "ingest_s", "track_s", "recon_s", "total_s"} <= set(timings["stages_s"])
     assert {"features", "match", "solve", "total"} <= set(timings["tracker_median_ms"])

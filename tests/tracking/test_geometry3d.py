@@ -1,0 +1,64 @@
+"""Depth lifting, model association, geometric complexity, mask propagation — against synthetic GT."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gtr.geometry import invert_pose, make_pose, rotation_about, transform_points
+from gtr.tracking.geometry3d import (ObjectModel, associate, frame_cloud, geometric_complexity, lift,
+                                     propagate_mask, view_cosines)
+
+K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
+
+
+def test_lift_interpolates_a_slanted_plane_exactly():
+    v, u = np.mgrid[0:240, 0:320].astype(np.float64)
+    depth = (0.5 + 0.001 * u).astype(np.float32)  # z grows 1 mm per pixel to the right
+    points, valid = lift(np.array([[100.25, 50.5], [200.75, 60.0]]), depth, K)
+    assert valid.all()
+    np.testing.assert_allclose(points[:, 2], [0.60025, 0.70075], atol=1e-6)
+    # A depth edge under the point makes it invalid.
+    depth[:, 150:] += 0.05
+    assert not lift(np.array([[149.5, 50.0]]), depth, K)[1][0]
+
+
+def test_view_cosine_is_one_facing_and_small_edge_on():
+    facing = np.full((240, 320), 0.5, np.float32)
+    assert view_cosines(np.array([[160.0, 120.0]]), facing, K)[0] > 0.999
+    u = np.arange(320, dtype=np.float32)
+    slanted = np.tile(0.5 + 0.02 * (u - 160), (240, 1)).astype(np.float32)  # ~80° off-axis
+    assert view_cosines(np.array([[160.0, 120.0]]), slanted, K)[0] < 0.3
+
+
+def test_association_recovers_matches_at_the_true_pose(box_sequence):
+    seq = box_sequence
+    model = ObjectModel(0.003)
+    model.add(frame_cloud(seq.depth_m(0), seq.K, seq.mask(0), 0.003), seq.gt_pose(0))
+    cloud = frame_cloud(seq.depth_m(1), seq.K, seq.mask(1), 0.003)
+    frame_idx, model_idx, fitness = associate(np.asarray(cloud.points), model, seq.gt_pose(1), 0.004)
+    assert fitness > 0.85
+    gap = transform_points(invert_pose(seq.gt_pose(1)), np.asarray(cloud.points)[frame_idx]) - model.points[model_idx]
+    assert np.median(np.abs((gap * model.normals[model_idx]).sum(axis=1))) < 0.0005
+
+
+def test_geometric_complexity_orders_box_below_dino(box_sequence, tmp_path):
+    from gtr.io.sequence import open_sequence
+    from gtr.synth.generate import SynthSpec, generate_sequence
+
+    dino = open_sequence(generate_sequence(SynthSpec(object="dino", frames=2, width=320, height=240),
+                                           tmp_path / "dino", progress=False))
+    flat = geometric_complexity(frame_cloud(box_sequence.depth_m(0), box_sequence.K, box_sequence.mask(0), 0.003), 0.01)
+    curved = geometric_complexity(frame_cloud(dino.depth_m(0), dino.K, dino.mask(0), 0.003), 0.01)
+    assert 0 <= flat < curved < 1 / 3, (flat, curved)
+
+
+def test_mask_propagation_matches_the_true_mask(box_sequence):
+    seq = box_sequence
+    model = ObjectModel(0.003)
+    for i in (0, 3):
+        model.add(frame_cloud(seq.depth_m(i), seq.K, seq.mask(i), 0.003), seq.gt_pose(i))
+    predicted = make_pose(rotation_about([0, 1, 0], np.radians(2)), np.zeros(3)) @ seq.gt_pose(5)  # 2° off
+    mask = propagate_mask(seq.depth_m(5), seq.K, model.points, predicted)
+    truth = seq.mask(5)
+    iou = (mask & truth).sum() / (mask | truth).sum()
+    assert iou > 0.9, iou

@@ -1,0 +1,70 @@
+"""OnlineTracker on short synthetic sequences: accuracy against GT, missing masks, tracking loss."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gtr.geometry import canonical_first_pose, is_rigid
+from gtr.metrics.pose import evaluate_poses
+from gtr.results import FLAG_LOST, FLAG_MASK_PROPAGATED
+from gtr.tracking.tracker import OnlineTracker, TrackerConfig
+
+MODEL_POINTS = np.random.default_rng(0).uniform(-0.08, 0.08, (500, 3))
+
+
+def track(seq, config=None, drop_masks=False):
+    tracker = OnlineTracker(seq.K, config or TrackerConfig())
+    results = []
+    for i in range(len(seq)):
+        mask = None if drop_masks and i > 0 else seq.mask(i)
+        results.append(tracker.step(seq.rgb(i), seq.depth_m(i), mask))
+    return tracker, results
+
+
+@pytest.mark.parametrize("mode", ["auto", "points", "dense"])
+def test_box_accuracy_per_mode(box_sequence, mode):
+    _, results = track(box_sequence, TrackerConfig(mode=mode))
+    poses = np.stack([r.ob_in_cam for r in results])
+    np.testing.assert_allclose(poses[0], canonical_first_pose(box_sequence.depth_m(0), box_sequence.K,
+                                                              box_sequence.mask(0)))
+    metrics = evaluate_poses(poses, box_sequence.gt_poses(), MODEL_POINTS)
+    # Dense-only matching is the weaker ablation (measured 1.3° / 5.3 mm here); points and auto ~0.1°.
+    r_bound, t_bound = (0.5, 2.0) if mode != "dense" else (2.5, 8.0)
+    assert metrics.R_err_deg < r_bound and metrics.T_err_mm < t_bound, (mode, metrics)
+    assert results[0].keyframe and sum(r.keyframe for r in results) >= 3
+    assert all(np.isfinite(r.appearance_complexity) for r in results)
+    assert all(np.isfinite(r.geometric_complexity) for r in results if r.keyframe)
+
+
+def test_bottle_spin_comes_from_its_print(bottle_sequence):
+    _, results = track(bottle_sequence)
+    metrics = evaluate_poses(np.stack([r.ob_in_cam for r in results]), bottle_sequence.gt_poses(), MODEL_POINTS)
+    assert metrics.R_err_deg < 1.0, metrics
+
+
+def test_first_mask_only(box_sequence):
+    _, results = track(box_sequence, drop_masks=True)
+    assert all(r.flags & FLAG_MASK_PROPAGATED for r in results[1:])
+    metrics = evaluate_poses(np.stack([r.ob_in_cam for r in results]), box_sequence.gt_poses(), MODEL_POINTS)
+    assert metrics.R_err_deg < 1.0 and metrics.T_err_mm < 3.0, metrics
+    iou = [(r.mask & box_sequence.mask(i)).sum() / (r.mask | box_sequence.mask(i)).sum() for i, r in enumerate(results)]
+    assert min(iou) > 0.85
+
+
+def test_a_broken_frame_is_flagged_lost_and_stays_rigid(box_sequence):
+    seq = box_sequence
+    tracker = OnlineTracker(seq.K)
+    for i in range(4):
+        tracker.step(seq.rgb(i), seq.depth_m(i), seq.mask(i))
+    blank = tracker.step(np.zeros_like(seq.rgb(4)), np.zeros_like(seq.depth_m(4)), seq.mask(4))
+    assert blank.flags & FLAG_LOST and is_rigid(blank.ob_in_cam, atol=1e-6)
+    after = tracker.step(seq.rgb(5), seq.depth_m(5), seq.mask(5))
+    assert np.all(np.isfinite(after.ob_in_cam)) and is_rigid(after.ob_in_cam, atol=1e-6)
+
+
+def test_bad_config_and_first_frame():
+    with pytest.raises(ValueError, match="tracker mode"):
+        TrackerConfig(mode="magic")
+    with pytest.raises(ValueError, match="first frame needs a non-empty mask"):
+        OnlineTracker(np.eye(3)).step(np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4), np.float32), None)

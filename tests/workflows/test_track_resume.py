@@ -1,0 +1,54 @@
+"""A tracking run killed mid-sequence resumes from the store and ends with the same poses."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+
+from gtr.synth.generate import SynthSpec, generate_sequence
+from gtr.synth.trajectory import TurntableTrajectory
+from gtr.tracking.tracker import TrackerConfig
+from storage.store import RunStore
+from workflows.ingest import ingest_sequence
+from workflows.track import TrackingActor
+
+CHILD = textwrap.dedent("""
+    import sys, dataclasses
+    from workflows.track import TrackingActor
+    from gtr.tracking.tracker import TrackerConfig
+    TrackingActor(sys.argv[1], dataclasses.asdict(TrackerConfig())).run(progress=False)
+""")
+
+
+def test_killed_tracking_resumes_to_identical_poses(tmp_path):
+    spec = SynthSpec(object="drill", frames=14, width=320, height=240,
+                     trajectory=TurntableTrajectory(turn_deg=50.0, tilt_deg=20.0))
+    seq_dir = generate_sequence(spec, tmp_path / "seq", progress=False)
+    config = dataclasses.asdict(TrackerConfig())
+    reference = tmp_path / "reference.zarr"
+    ingest_sequence(str(seq_dir), str(reference), progress=False)
+    TrackingActor(str(reference), config).run(progress=False)
+
+    killed = tmp_path / "killed.zarr"
+    ingest_sequence(str(seq_dir), str(killed), progress=False)
+    child = subprocess.Popen([sys.executable, "-c", CHILD, str(killed)],
+                             env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    deadline = time.time() + 120
+    store = RunStore.open(killed, mode="r")
+    while time.time() < deadline and store.status().frames_done["track"] < 7:
+        time.sleep(0.05)
+    os.kill(child.pid, signal.SIGKILL)
+    child.wait(timeout=10)
+    done = RunStore.open(killed).status().frames_done["track"]
+    assert 7 <= done < 14, done
+    summary = TrackingActor(str(killed), config).run(progress=False)
+    assert summary["resumed_at"] == done and summary["tracked"] == 14 - done
+    np.testing.assert_allclose(RunStore.open(killed).poses(), RunStore.open(reference).poses(), atol=1e-6)
+    np.testing.assert_array_equal(RunStore.open(killed).keyframes(), RunStore.open(reference).keyframes())
