@@ -6,6 +6,7 @@
     gtr eval RUN_DIR SEQ_DIR                    metrics.json of a run against a sequence's GT
     gtr convert kinect SRC DST                  slambook-style Kinect folder -> sequence layout
     gtr status RUN_DIR                          what the run store holds (for resuming)
+    gtr bench --out bench                       the benchmark table (multirun + odometry baseline)
 """
 
 from __future__ import annotations
@@ -74,6 +75,10 @@ def _subcommand(argv: list[str]) -> int:
 
 def main() -> None:
     argv = sys.argv[1:]
+    if argv and argv[0] == "bench":
+        from workflows.bench import main as bench_main
+
+        sys.exit(bench_main(argv[1:]))
     if argv and argv[0] in SUBCOMMANDS:
         try:
             sys.exit(_subcommand(argv))
@@ -90,3 +95,7 @@ def main() -> None:
     from workflows.app import hydra_main
 
     hydra_main()
+
+
+if __name__ == "__main__":
+    main()

@@ -7,8 +7,9 @@ icp_distances_m: [0.01, 0.004]
 icp_min_fitness: 0.3
 icp_max_correction_deg: 8.0
 icp_max_correction_m: 0.02
-photometric_points: 3000
-photometric_blur_px: [4.0, 2.0, 0.8]
+photometric_points: 1500
+photometric_blur_px: [3.0, 1.0]
+refine_iterations: 5
 geometric_sigma_m: 0.001
 anchor_points: 5.0
 anchor_points_lost: 200.0

@@ -68,8 +68,9 @@ class TrackerConfig:
     icp_min_fitness: float = 0.3
     icp_max_correction_deg: float = 8.0
     icp_max_correction_m: float = 0.02
-    photometric_points: int = 3000          # keyframe pixels in the joint photometric + geometric refinement
-    photometric_blur_px: tuple[float, ...] = (4.0, 2.0, 0.8)
+    photometric_points: int = 1500          # keyframe pixels in the joint photometric + geometric refinement
+    photometric_blur_px: tuple[float, ...] = (3.0, 1.0)
+    refine_iterations: int = 5              # Levenberg–Marquardt steps per image level
     geometric_sigma_m: float = 0.001        # point-to-plane noise of the refinement
     anchor_points_lost: float = 200.0
     anchor_points: float = 5.0              # weak tie of the refinement to its start (unobservable directions)
@@ -393,7 +394,7 @@ class OnlineTracker:
             # Coarse-to-fine image levels in the first round; later rounds only polish at the finest.
             levels = cfg.photometric_blur_px if round_index == 0 else cfg.photometric_blur_px[-1:]
             result = align(refined, self.K, photometric, frame.photo_image, geometric, cfg.geometric_sigma_m,
-                           levels, anchors_obj=corners, anchor_points=anchor)
+                           levels, cfg.refine_iterations, anchors_obj=corners, anchor_points=anchor)
             refined = result.ob_in_cam
         correction_deg = geodesic_deg(refined[:3, :3], pose[:3, :3])
         correction_m = np.linalg.norm(refined[:3, 3] - pose[:3, 3])

@@ -1,0 +1,137 @@
+"""``gtr bench``: generate the six synthetic sequences, run the configs as one Hydra multirun,
+run the open3d odometry baseline, evaluate, and print the paper-style table.
+
+    gtr bench --out bench [--objects box,can,...] [--noise none,real] [--frames 120]
+              [--sweep tracker=auto,points --sweep refine.refine_all_frames=true,false]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import trimesh
+import yaml
+
+from gtr.io.sequence import open_sequence
+from gtr.metrics.pose import evaluate_poses
+from gtr.metrics.report import model_points
+from gtr.synth.generate import SynthSpec, generate_sequence
+from gtr.synth.objects import PROCEDURAL_OBJECTS
+from gtr.tracking.odometry import OdometryBaseline
+
+BASELINE = "open3d RGB-D odometry (frame-to-frame)"
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="gtr bench", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, default=Path("bench"))
+    p.add_argument("--objects", default=",".join(PROCEDURAL_OBJECTS))
+    p.add_argument("--noise", default="none,real")
+    p.add_argument("--frames", type=int, default=120)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--sweep", action="append", default=[],
+                   help="a Hydra sweep override, e.g. tracker=auto,points (repeatable)")
+    p.add_argument("--no-baseline", action="store_true")
+    return p
+
+
+def generate(args: argparse.Namespace) -> list[Path]:
+    sequences = []
+    for noise in args.noise.split(","):
+        for name in args.objects.split(","):
+            folder = args.out / "data" / f"{name}_{noise}"
+            if not (folder / "synth.json").is_file():
+                generate_sequence(SynthSpec(object=name, frames=args.frames, noise=noise, seed=args.seed), folder)
+            sequences.append(folder.resolve())
+    return sequences
+
+
+def run_multirun(args: argparse.Namespace, sequences: list[Path]) -> Path:
+    sweep_dir = (args.out / "runs").resolve()
+    command = [sys.executable, "-m", "workflows.cli", "-m", "input=" + ",".join(str(s) for s in sequences),
+               *args.sweep, "progress=false", f"hydra.sweep.dir={sweep_dir}"]
+    print("running:", " ".join(command), flush=True)
+    subprocess.run(command, check=True)
+    return sweep_dir
+
+
+def baseline(sequence: Path) -> dict:
+    seq = open_sequence(sequence, check_images=False)
+    odometry = OdometryBaseline(seq.K, seq.width, seq.height)
+    start = time.perf_counter()
+    poses = np.stack([odometry.step(seq.rgb(i), seq.depth_m(i), seq.mask(i)) for i in range(len(seq))])
+    seconds = time.perf_counter() - start
+    gt_mesh = trimesh.load(seq.gt_mesh_path, force="mesh") if seq.gt_mesh_path else None
+    metrics = evaluate_poses(poses, seq.gt_poses(), model_points(seq, gt_mesh)).summary()
+    metrics["fps"] = len(seq) / seconds
+    return metrics
+
+
+def collect(sweep_dir: Path) -> list[dict]:
+    rows = []
+    for job in sorted(sweep_dir.iterdir(), key=lambda p: int(p.name) if p.name.isdigit() else -1):
+        metrics_path = job / "metrics.json"
+        if not job.name.isdigit() or not metrics_path.is_file():
+            continue
+        overrides = yaml.safe_load((job / ".hydra" / "overrides.yaml").read_text())
+        sequence = Path(next(o.split("=", 1)[1] for o in overrides if o.startswith("input=")))
+        config = " ".join(o for o in overrides if not o.startswith(("input=", "progress=")))
+        metrics = json.loads(metrics_path.read_text())
+        timings = json.loads((job / "timings.json").read_text())
+        rows.append({"config": config or "tracker=auto refine=icp (defaults)", "sequence": sequence.name, **{
+            k: metrics.get(k) for k in ("R_err_deg", "T_err_mm", "ADD_auc", "ADDS_auc", "CD_mm", "F_score")},
+            "fps": timings["stages_s"].get("track_fps"), "median_ms": timings["tracker_median_ms"]})
+    return rows
+
+
+def table(rows: list[dict], objects: list[str], noises: list[str]) -> str:
+    """Markdown: one row per (config, noise), columns R / T / CD per object and the mean."""
+    lines = ["| method | noise | " + " | ".join(f"{o} R° / T mm / CD mm" for o in objects) + " | mean R° / T mm |",
+             "|---|---|" + "---|" * (len(objects) + 1)]
+    configs = list(dict.fromkeys(r["config"] for r in rows))
+    for config in configs:
+        for noise in noises:
+            cells, rot, trans = [], [], []
+            for name in objects:
+                match = [r for r in rows if r["config"] == config and r["sequence"] == f"{name}_{noise}"]
+                if not match:
+                    cells.append("–")
+                    continue
+                r = match[0]
+                rot.append(r["R_err_deg"])
+                trans.append(r["T_err_mm"])
+                cd = f"{r['CD_mm']:.2f}" if r.get("CD_mm") is not None else "–"
+                cells.append(f"{r['R_err_deg']:.2f} / {r['T_err_mm']:.2f} / {cd}")
+            if rot:
+                label = config if config == BASELINE else f"gtr {config}"
+                lines.append(f"| {label} | {noise} | " + " | ".join(cells)
+                             + f" | {np.mean(rot):.2f} / {np.mean(trans):.2f} |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> int:
+    args = parser().parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    objects, noises = args.objects.split(","), args.noise.split(",")
+    sequences = generate(args)
+    rows = collect(run_multirun(args, sequences))
+    if not args.no_baseline:
+        for sequence in sequences:
+            metrics = baseline(sequence)
+            rows.append({"config": BASELINE, "sequence": sequence.name, **metrics, "CD_mm": None})
+    text = table(rows, objects, noises)
+    speed = [f"| {r['config']} | {r['sequence']} | {r['fps']:.1f} | " + ", ".join(
+        f"{k} {v:.0f}" for k, v in sorted(r["median_ms"].items())) + " |" for r in rows if "median_ms" in r]
+    report = (text + "\n\nTracking speed (frames/s over the whole sequence; median ms per frame and stage)\n\n"
+              + "| config | sequence | fps | median ms |\n|---|---|---|---|\n" + "\n".join(speed))
+    print(report)
+    (args.out / "results.md").write_text(report + "\n")
+    (args.out / "results.json").write_text(json.dumps(rows, indent=2, default=float))
+    return 0
