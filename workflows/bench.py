@@ -48,7 +48,8 @@ def generate(args: argparse.Namespace) -> list[Path]:
         for name in args.objects.split(","):
             folder = args.out / "data" / f"{name}_{noise}"
             if not (folder / "synth.json").is_file():
-                generate_sequence(SynthSpec(object=name, frames=args.frames, noise=noise, seed=args.seed), folder)
+                generate_sequence(SynthSpec(object=name, frames=args.frames, noise=noise, seed=args.seed), folder,
+                                  progress=False)
             sequences.append(folder.resolve())
     return sequences
 
