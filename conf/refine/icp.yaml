@@ -12,4 +12,4 @@ photometric_blur_px: [3.0, 1.0]
 refine_iterations: 5
 geometric_sigma_m: 0.001
 anchor_points: 5.0
-anchor_points_lost: 200.0
+anchor_points_lost: 1000.0

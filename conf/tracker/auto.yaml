@@ -21,7 +21,7 @@ dense_step_px: 6
 static_track_px: 1.0
 min_motion_deg: 0.5
 min_motion_m: 0.002
-min_contradiction_deg: 3.0
+min_contradiction_deg: 1.5
 complexity_radius_m: 0.01
 relocalise_candidates: 4
 velocity_window: 5

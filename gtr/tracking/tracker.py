@@ -72,7 +72,7 @@ class TrackerConfig:
     photometric_blur_px: tuple[float, ...] = (3.0, 1.0)
     refine_iterations: int = 5              # Levenberg–Marquardt steps per image level
     geometric_sigma_m: float = 0.001        # point-to-plane noise of the refinement
-    anchor_points_lost: float = 200.0
+    anchor_points_lost: float = 1000.0
     anchor_points: float = 5.0              # weak tie of the refinement to its start (unobservable directions)
     complexity_radius_m: float = 0.01
     relocalise_candidates: int = 4
@@ -83,7 +83,7 @@ class TrackerConfig:
     static_track_px: float = 1.0            # a track that moved less than this since its keyframe is "static"
     min_motion_deg: float = 0.5             # a moving cluster must imply at least this rotation ...
     min_motion_m: float = 0.002             # ... or this translation relative to the keyframe
-    min_contradiction_deg: float = 3.0      # predicted turn above which "much less turn" is distrusted
+    min_contradiction_deg: float = 1.5      # predicted turn above which "much less turn" is distrusted
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -311,7 +311,8 @@ class OnlineTracker:
             result = register(src[subset], dst[subset], noise_bound=cfg.noise_bound_m, min_inliers=cfg.min_inliers)
             motion = result.transformation
             if result.success and (geodesic_deg(motion[:3, :3], np.eye(3)) >= cfg.min_motion_deg
-                                   or np.linalg.norm(motion[:3, 3]) >= cfg.min_motion_m):
+                                   or np.linalg.norm(motion[:3, 3]) >= cfg.min_motion_m) \
+                    and not self._static_contradiction(motion, predicted_motion):
                 return motion, subset[result.inliers], result.inlier_rmse
         result = register(src, dst, noise_bound=cfg.noise_bound_m, min_inliers=cfg.min_inliers)
         if not result.success:
