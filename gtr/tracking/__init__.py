@@ -1,0 +1,1 @@
+"""Online tracking: features, matching, robust registration, refinement, the OnlineTracker."""

@@ -11,8 +11,8 @@ from gtr.geometry import canonical_first_pose
 class OdometryBaseline:
     """Chains ``o3d.pipelines.odometry.compute_rgbd_odometry`` between consecutive masked frames.
 
-    The camera is static and the object moves, so the odometry's camera motion source→target is the
-    object's motion: ob_in_cam_t = T_t-1→t · ob_in_cam_t-1. A failed step keeps the last motion.
+    The camera is static and the object moves; the odometry's transform maps points of frame t-1 into
+    frame t, so ob_in_cam_t = T · ob_in_cam_t-1. A failed step repeats the last motion.
     """
 
     def __init__(self, K: np.ndarray, width: int, height: int):

@@ -1,0 +1,24 @@
+"""`gtr bench` end to end on a tiny configuration: sequences, Hydra multirun, baseline, table."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+GTR = str(Path(sys.executable).with_name("gtr"))
+
+
+def test_bench_prints_the_table(tmp_path):
+    proc = subprocess.run([GTR, "bench", "--out", str(tmp_path / "bench"), "--objects", "box,dino", "--noise", "none",
+                           "--frames", "6"], capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    table = (tmp_path / "bench" / "results.md").read_text()
+    assert "| gtr tracker=auto refine=icp (defaults) | none |" in table
+    assert "| open3d RGB-D odometry (frame-to-frame) | none |" in table
+    assert "box R° / T mm / CD mm" in table and "dino R° / T mm / CD mm" in table
+    rows = json.loads((tmp_path / "bench" / "results.json").read_text())
+    assert {r["sequence"] for r in rows} == {"box_none", "dino_none"} and len(rows) == 4
+    assert all(r["R_err_deg"] is not None for r in rows)
+    assert "Tracking speed" in proc.stdout
