@@ -322,11 +322,15 @@ class OnlineTracker:
         return result.transformation, result.inliers, result.inlier_rmse
 
     def _static_contradiction(self, motion: np.ndarray, predicted_motion: np.ndarray) -> bool:
-        """The answer turns the object much less than the motion prediction does (relative to the same
-        keyframe): the signature of rotation-invariant texture voting for "no rotation"."""
-        expected = geodesic_deg(predicted_motion[:3, :3], np.eye(3))
-        found = geodesic_deg(motion[:3, :3], np.eye(3))
-        return bool(expected >= self.config.min_contradiction_deg and found < 0.5 * expected)
+        """The answer turns the object much less than the motion prediction does about the predicted
+        axis (relative to the same keyframe) — or backwards: the signature of rotation-invariant
+        texture voting for "no rotation"."""
+        predicted = Rotation.from_matrix(predicted_motion[:3, :3]).as_rotvec()
+        expected = float(np.linalg.norm(predicted))
+        if np.degrees(expected) < self.config.min_contradiction_deg:
+            return False
+        along = float(Rotation.from_matrix(motion[:3, :3]).as_rotvec() @ predicted) / expected
+        return along < 0.5 * expected
 
     def _reset_chain(self, kf: Keyframe) -> None:
         self.chain_image = kf.track_image
