@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from gtr.tracking.direct import photometric_image
+
 
 def to_gray(rgb: np.ndarray) -> np.ndarray:
     """[H, W] uint8 luminance of an RGB image."""
@@ -29,10 +31,7 @@ def high_pass(gray: np.ndarray, sigma_px: float = 3.0) -> np.ndarray:
 
 def local_normalise(gray: np.ndarray, sigma_px: float = 2.0, gain: float = 40.0) -> np.ndarray:
     """(I − μ_σ) / σ_σ as uint8 centred at 128: removes smooth shading, additive and multiplicative."""
-    image = gray.astype(np.float32)
-    mean = cv2.GaussianBlur(image, (0, 0), sigma_px)
-    std = np.sqrt(cv2.GaussianBlur((image - mean) ** 2, (0, 0), sigma_px)) + 2.0
-    return np.clip((image - mean) / std * gain + 128.0, 0, 255).astype(np.uint8)
+    return np.clip(photometric_image(gray, sigma_px) * gain + 128.0, 0, 255).astype(np.uint8)
 
 
 def mask_bbox(mask: np.ndarray, margin: int = 0) -> tuple[int, int, int, int] | None:

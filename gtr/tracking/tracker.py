@@ -24,6 +24,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+import open3d as o3d
 from scipy.spatial.transform import Rotation
 
 from gtr.geometry import canonical_first_pose, geodesic_deg, invert_pose, is_rigid, project, transform_points
@@ -126,6 +127,7 @@ class _Frame:
     low_texture: bool
     flags: int = 0
     timings: dict[str, float] = field(default_factory=dict)
+    cloud: o3d.geometry.PointCloud | None = None  # the masked depth as a cloud, once refinement built it
 
 
 class OnlineTracker:
@@ -410,7 +412,9 @@ class OnlineTracker:
 
     def _add_keyframe(self, index: int, frame: _Frame, pose: np.ndarray) -> Keyframe:
         cfg = self.config
-        cloud = getattr(frame, "cloud", None) or frame_cloud(frame.depth_m, self.K, frame.mask, cfg.voxel_m)
+        cloud = frame.cloud
+        if cloud is None:
+            cloud = frame_cloud(frame.depth_m, self.K, frame.mask, cfg.voxel_m)
         xyz, valid = lift(frame.keypoints.points, frame.depth_m, self.K)
         keypoints = frame.keypoints.subset(valid)
         xyz = xyz[valid]
