@@ -192,11 +192,11 @@ class OnlineTracker:
             mark = time.perf_counter()
             pose = self._refine(frame, pose)
             frame.timings["refine"] = (time.perf_counter() - mark) * 1000
-        if is_keyframe:
-            complexity = self._add_keyframe(index, frame, pose).geometric_complexity
-        if not is_rigid(pose, atol=1e-5):  # never write a non-rigid pose
+        if not is_rigid(pose, atol=1e-5):  # never write (or keyframe) a non-rigid pose
             pose = self.history[-1].copy()
             frame.flags |= FLAG_LOST
+        if is_keyframe:
+            complexity = self._add_keyframe(index, frame, pose).geometric_complexity
         self.history.append(pose)
         self.history = self.history[-self.config.velocity_window:]
         return self._result(frame, pose, is_keyframe, complexity, start)
