@@ -15,7 +15,8 @@ import numpy as np
 import torch
 
 from gtr.splat.gaussians import Gaussians
-from gtr.splat.rasterize import Crop, Render, rasterize
+from gtr.splat.rasterize import Crop, Render
+from gtr.splat.render import render as render_view
 
 
 @dataclass
@@ -78,6 +79,7 @@ class FitConfig:
     prune_opacity: float = 0.01       # Gaussians below this opacity are removed ...
     prune_every: int = 100            # ... every this many iterations
     seed: int = 0
+    render: str = "torch"             # rasterizer backend: torch | gsplat
 
 
 @dataclass
@@ -143,7 +145,7 @@ def fit_gaussians(gaussians: Gaussians, views: list[View], config: FitConfig | N
             order = list(rng.permutation(len(views)))
         view = views[order.pop()]
         current = Gaussians(**params)
-        render = rasterize(current, view.ob_in_cam, view.K, view.crop)
+        render = render_view(current, view.ob_in_cam, view.K, view.crop, config.render)
         loss = view_loss(render, view, config) + config.lambda_reg * _scale_regulariser(current, config)
         optimiser.zero_grad(set_to_none=True)
         loss.backward()

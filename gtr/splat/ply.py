@@ -67,9 +67,10 @@ def read_gaussians_ply(path: str | Path) -> Gaussians:
                 break
         if fmt != "binary_little_endian" or count is None:
             raise ValueError(f"{path}: expected a binary_little_endian PLY with a vertex element")
-        raw = np.frombuffer(fh.read(4 * count * len(names)), dtype="<f4")
-    if raw.size != count * len(names):
-        raise ValueError(f"{path}: truncated ({raw.size} of {count * len(names)} values)")
+        body = fh.read(4 * count * len(names))
+    if len(body) != 4 * count * len(names):
+        raise ValueError(f"{path}: truncated ({len(body)} of {4 * count * len(names)} bytes of vertex data)")
+    raw = np.frombuffer(body, dtype="<f4")
     table = raw.reshape(count, len(names))
     column = {name: i for i, name in enumerate(names)}
     required = ["x", "y", "z", "f_dc_0", "f_dc_1", "f_dc_2", "opacity", "scale_0", "scale_1", "scale_2",

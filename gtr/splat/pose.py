@@ -27,7 +27,8 @@ import torch
 
 from gtr.splat.fit import View
 from gtr.splat.gaussians import Gaussians
-from gtr.splat.rasterize import Render, rasterize
+from gtr.splat.rasterize import Render
+from gtr.splat.render import render as render_view
 
 
 @dataclass
@@ -44,6 +45,7 @@ class PoseRefineConfig:
     min_coverage: float = 0.9              # rendered alpha needed for a pixel to be compared
     patience: int = 8                      # steps without improvement that end a level
     min_improvement: float = 1e-4          # relative
+    render: str = "torch"                   # rasterizer backend: torch | gsplat
 
     def __post_init__(self) -> None:
         self.levels, self.iterations = tuple(self.levels), tuple(self.iterations)
@@ -87,7 +89,7 @@ class _Problem:
         self.target = normalised_grey(view.cropped(view.rgb), config.normalise_sigma_px)
 
     def render(self, pose: torch.Tensor) -> Render:
-        return rasterize(self.model, pose, self.view.K, self.view.crop)
+        return render_view(self.model, pose, self.view.K, self.view.crop, self.config.render)
 
     def compared(self, render: Render) -> torch.Tensor:
         return self.mask & (render.alpha.detach() >= self.config.min_coverage)

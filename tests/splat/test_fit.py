@@ -1,0 +1,47 @@
+"""Initialisation from RGB-D and fitting re-render a synthetic frame."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from gtr.splat.fit import masked_psnr
+from gtr.splat.gaussians import Gaussians, matrix_to_quat, quat_to_matrix
+from gtr.splat.rasterize import rasterize
+from gtr.geometry import rotation_about
+
+
+def test_initialisation_alone_is_a_usable_model(first_frame_fit):
+    initial, _, view = first_frame_fit
+    out = rasterize(initial, view.ob_in_cam, view.K, view.crop)
+    mask = view.cropped(view.mask)
+    assert masked_psnr(out, view) > 18.0
+    assert float(out.alpha[mask].mean()) > 0.95
+    depth_err = (out.expected_depth - view.cropped(view.depth)).abs()[mask]
+    assert float(depth_err.median()) < 1e-3
+
+
+def test_fitted_model_rerenders_its_frame_at_30_db(first_frame_fit):
+    initial, result, view = first_frame_fit
+    out = rasterize(result.gaussians, view.ob_in_cam, view.K, view.crop)
+    assert masked_psnr(out, view) >= 30.0
+    assert result.losses[-1] < 0.5 * result.losses[0]
+    assert len(result.gaussians) <= len(initial)
+
+
+def test_transformed_gaussians_render_the_same_from_the_moved_camera(first_frame_fit):
+    _, result, view = first_frame_fit
+    move = np.eye(4)
+    move[:3, :3] = rotation_about(np.array([0.3, 1.0, 0.2]), 0.4)
+    move[:3, 3] = [0.01, -0.02, 0.03]
+    moved = result.gaussians.transformed(move)
+    pose = view.ob_in_cam @ torch.as_tensor(np.linalg.inv(move), dtype=torch.float32)
+    a = rasterize(result.gaussians, view.ob_in_cam, view.K, view.crop)
+    b = rasterize(moved, pose, view.K, view.crop)
+    torch.testing.assert_close(a.rgb, b.rgb, atol=2e-3, rtol=1e-3)
+
+
+def test_quaternion_matrix_round_trip():
+    rot = torch.as_tensor(rotation_about(np.array([1.0, -2.0, 0.5]), 2.5))
+    torch.testing.assert_close(quat_to_matrix(matrix_to_quat(rot)[None])[0], rot)
+    assert isinstance(Gaussians.empty(), Gaussians) and len(Gaussians.empty()) == 0
