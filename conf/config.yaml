@@ -16,6 +16,8 @@ validate_images: true
 # Where the real YCB meshes live (used by synth.object=ycb:NAME).
 ycb_dir: ${oc.env:GTR_YCB_DIR,../shared/data/ycb}
 progress: true
+# Gaussian rasterizer: torch (CPU reference, compiled compositing kernel) or gsplat (CUDA only).
+render: torch
 
 hydra:
   run:

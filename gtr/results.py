@@ -12,10 +12,12 @@ FLAG_RELOCALISED = 4        # tracking against the last keyframe failed; re-loca
 FLAG_LOST = 8               # no reliable estimate: the pose is the motion prediction (ICP-refined if possible)
 FLAG_ICP_REJECTED = 16      # keyframe ICP result rejected (low fitness or implausible correction)
 FLAG_DENSE = 32             # correspondences came from the dense matcher
+FLAG_GS_REFINED = 64        # keyframe pose refined by 3DGS render-and-compare (refine=gs|auto)
+FLAG_GS_REJECTED = 128      # 3DGS render-and-compare ran but its correction was rejected
 
 FLAG_NAMES = {FLAG_LOW_TEXTURE: "low_texture", FLAG_MASK_PROPAGATED: "mask_propagated",
               FLAG_RELOCALISED: "relocalised", FLAG_LOST: "lost", FLAG_ICP_REJECTED: "icp_rejected",
-              FLAG_DENSE: "dense"}
+              FLAG_DENSE: "dense", FLAG_GS_REFINED: "gs_refined", FLAG_GS_REJECTED: "gs_rejected"}
 
 
 def flag_names(flags: int) -> list[str]:

@@ -139,14 +139,46 @@ def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
                         aw * bz + ax * by - ay * bx + az * bw], dim=-1)
 
 
+def _surface_normals(u: np.ndarray, v: np.ndarray, depth_m: np.ndarray, K: np.ndarray, step_px: int = 2
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame unit normals [N, 3] (facing the camera) from depth differences, and their |cos| to the ray."""
+    from gtr.tracking.geometry3d import lift
+
+    px = np.stack([u, v], 1).astype(np.float32)
+    offsets = np.array([[step_px, 0], [-step_px, 0], [0, step_px], [0, -step_px]], np.float32)
+    xyz = [lift(px + o, depth_m, K)[0] for o in offsets]
+    normal = np.nan_to_num(np.cross(xyz[0] - xyz[1], xyz[2] - xyz[3]))
+    centre = np.nan_to_num(lift(px, depth_m, K)[0])
+    length = np.linalg.norm(normal, axis=1, keepdims=True)
+    normal = np.where(length > 1e-12, normal / np.maximum(length, 1e-12), np.array([[0.0, 0.0, -1.0]]))
+    normal = np.where((normal * centre).sum(1, keepdims=True) > 0, -normal, normal)
+    cos = np.abs((normal * centre).sum(1)) / (np.linalg.norm(centre, axis=1) + 1e-12)
+    return normal, cos
+
+
+def _quats_z_to(normals: np.ndarray) -> np.ndarray:
+    """Quaternions (w, x, y, z) [N, 4] rotating +z onto each unit normal [N, 3]."""
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(np.broadcast_to(z, normals.shape), normals)
+    w = 1.0 + normals @ z
+    q = np.concatenate([w[:, None], axis], 1)
+    flipped = w < 1e-6                      # normal = -z: a half turn about x
+    q[flipped] = [0.0, 1.0, 0.0, 0.0]
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
 def init_from_rgbd(rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray, K: np.ndarray,
                    ob_in_cam: np.ndarray, stride_px: int = 2, opacity: float = 0.9,
-                   footprint_scale: float = 0.6) -> Gaussians:
+                   footprint_scale: float = 0.6, flatness: float = 1.0, min_view_cosine: float = 0.0
+                   ) -> Gaussians:
     """One Gaussian per masked pixel sample of an RGB-D view, so a keyframe is a model before any fitting.
 
     Samples lie on a ``stride_px`` grid; each Gaussian sits at the back-projected pixel (object frame,
-    via ``ob_in_cam``), is isotropic with a standard deviation of ``footprint_scale`` times the sample
-    spacing at its depth (stride · z / f metres) and takes the pixel's colour (``rgb`` uint8 [H, W, 3]).
+    via ``ob_in_cam``), has a standard deviation of ``footprint_scale`` times the sample spacing at its
+    depth (stride · z / f metres) in the surface plane and ``flatness`` times that along the normal
+    (1 = isotropic; normals from depth differences), and takes the pixel's colour (``rgb`` uint8
+    [H, W, 3]). Samples on surfaces seen more obliquely than ``min_view_cosine`` (|cos| of normal and
+    ray) are left out: their colour and depth are smeared.
     """
     if rgb.shape[:2] != depth_m.shape or mask.shape != depth_m.shape:
         raise ValueError(f"rgb, depth and mask must share [H, W]. Got {rgb.shape}, {depth_m.shape}, {mask.shape}")
@@ -156,6 +188,12 @@ def init_from_rgbd(rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray, K: np
     sample[stride_px // 2::stride_px, stride_px // 2::stride_px] = True
     valid = sample & mask.astype(bool) & (depth_m > 0) & np.isfinite(depth_m)
     v, u = np.nonzero(valid)
+    quats_cam = None
+    if flatness != 1.0 or min_view_cosine > 0.0:
+        normals, cos = _surface_normals(u, v, depth_m, K)
+        keep = cos >= min_view_cosine
+        u, v, normals = u[keep], v[keep], normals[keep]
+        quats_cam = _quats_z_to(normals)
     z = depth_m[v, u].astype(np.float64)
     focal = 0.5 * (K[0, 0] + K[1, 1])
     points_cam = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
@@ -165,11 +203,17 @@ def init_from_rgbd(rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray, K: np
     colours = rgb[v, u].astype(np.float32) / 255.0
     n = len(z)
     f32 = torch.float32
-    quats = torch.zeros(n, 4, dtype=f32)
-    quats[:, 0] = 1.0
+    if quats_cam is None:
+        quats = torch.zeros(n, 4, dtype=f32)
+        quats[:, 0] = 1.0
+    else:  # local axes in the object frame: R_obj_cam · R(z → normal)
+        quats = quat_multiply(matrix_to_quat(torch.as_tensor(cam_to_obj[:3, :3]))[None],
+                              torch.as_tensor(quats_cam)).to(f32)
+    log_sigma = np.log(sigma)[:, None].repeat(3, 1)
+    log_sigma[:, 2] += np.log(flatness)
     return Gaussians(
         means=torch.as_tensor(points_obj, dtype=f32),
-        log_scales=torch.as_tensor(np.log(sigma), dtype=f32)[:, None].repeat(1, 3),
+        log_scales=torch.as_tensor(log_sigma, dtype=f32),
         quats=quats,
         opacity_logits=torch.full((n,), float(np.log(opacity / (1 - opacity))), dtype=f32),
         sh_dc=rgb_to_sh(torch.as_tensor(colours)),

@@ -121,6 +121,15 @@ def refine_pose(model: Gaussians, view: View, init_ob_in_cam: np.ndarray,
         result = _refine_level(_Problem(frozen, view.downscaled(factor), config), pose, iterations, factor)
         pose, total = torch.as_tensor(result.ob_in_cam, dtype=torch.float32), total + result.iterations
     assert result is not None
+    if len(config.levels) > 1 and result.pixels > 0:
+        # The coarse levels may have moved the start: judge the result against the true start, finest level.
+        finest = _Problem(frozen, view.downscaled(config.levels[-1]), config)
+        with torch.no_grad():
+            start_loss = float(finest.loss(finest.render(torch.as_tensor(init_ob_in_cam, dtype=torch.float32))))
+        if start_loss <= result.loss:
+            return PoseRefinement(np.asarray(init_ob_in_cam, np.float64), start_loss, start_loss, total, False,
+                                  result.pixels)
+        return PoseRefinement(result.ob_in_cam, result.loss, start_loss, total, result.converged, result.pixels)
     return PoseRefinement(result.ob_in_cam, result.loss, result.initial_loss, total, result.converged,
                           result.pixels)
 

@@ -28,8 +28,8 @@ import open3d as o3d
 from scipy.spatial.transform import Rotation
 
 from gtr.geometry import canonical_first_pose, geodesic_deg, invert_pose, is_rigid, project, transform_points
-from gtr.results import (FLAG_DENSE, FLAG_ICP_REJECTED, FLAG_LOST, FLAG_LOW_TEXTURE, FLAG_MASK_PROPAGATED,
-                         FLAG_RELOCALISED, FrameResult)
+from gtr.results import (FLAG_DENSE, FLAG_GS_REFINED, FLAG_GS_REJECTED, FLAG_ICP_REJECTED, FLAG_LOST, FLAG_LOW_TEXTURE,
+                         FLAG_MASK_PROPAGATED, FLAG_RELOCALISED, FrameResult)
 from gtr.tracking.features import (Keypoints, SiftDetector, appearance_complexity, corner_points, high_pass,
                                    informative_points,
                                    local_normalise, motion_information, structure_tensors, to_gray)
@@ -38,6 +38,7 @@ from gtr.tracking.geometry3d import (ObjectModel, associate, frame_cloud, geomet
                                      view_cosines)
 from gtr.tracking.matching import DenseMatcher, match_descriptors, track_points
 from gtr.tracking.registration import register
+from gtr.splat.keyframes import KeyframeSplats, SplatRefineConfig
 
 MODES = ("auto", "points", "dense")
 
@@ -85,8 +86,11 @@ class TrackerConfig:
     min_motion_deg: float = 0.5             # a moving cluster must imply at least this rotation ...
     min_motion_m: float = 0.002             # ... or this translation relative to the keyframe
     min_contradiction_deg: float = 1.5      # predicted turn above which "much less turn" is distrusted
+    splat: SplatRefineConfig = field(default_factory=SplatRefineConfig)  # 3DGS render-and-compare (refine=)
 
     def __post_init__(self) -> None:
+        if isinstance(self.splat, dict):
+            self.splat = SplatRefineConfig(**self.splat)
         if self.mode not in MODES:
             raise ValueError(f"tracker mode must be one of {MODES}, got {self.mode!r}")
         self.icp_distances_m = tuple(float(d) for d in self.icp_distances_m)
@@ -140,6 +144,7 @@ class OnlineTracker:
         self.dense = DenseMatcher(step_px=self.config.dense_step_px, fb_threshold_px=self.config.fb_threshold_px)
         self.keyframes: list[Keyframe] = []
         self.model = ObjectModel(self.config.voxel_m)
+        self.splats = KeyframeSplats(self.K, self.config.splat)
         self.history: list[np.ndarray] = []
         self.frames_seen = 0
         # Frame-to-frame chain of the last keyframe's query points.
@@ -192,11 +197,17 @@ class OnlineTracker:
             mark = time.perf_counter()
             pose = self._refine(frame, pose)
             frame.timings["refine"] = (time.perf_counter() - mark) * 1000
+        if is_keyframe:
+            complexity = self._frame_complexity(frame)
+            if self.config.splat.applies(complexity) and len(self.splats):
+                mark = time.perf_counter()
+                pose = self._refine_splat(frame, pose)
+                frame.timings["gs_refine"] = (time.perf_counter() - mark) * 1000
         if not is_rigid(pose, atol=1e-5):  # never write (or keyframe) a non-rigid pose
             pose = self.history[-1].copy()
             frame.flags |= FLAG_LOST
         if is_keyframe:
-            complexity = self._add_keyframe(index, frame, pose).geometric_complexity
+            self._add_keyframe(index, frame, pose, complexity)
         self.history.append(pose)
         self.history = self.history[-self.config.velocity_window:]
         return self._result(frame, pose, is_keyframe, complexity, start)
@@ -226,6 +237,7 @@ class OnlineTracker:
         Then ``step`` the frames after the last keyframe again to reach the exact state of the run.
         """
         self.keyframes, self.model, self.history = [], ObjectModel(self.config.voxel_m), []
+        self.splats = KeyframeSplats(self.K, self.config.splat)
         for index, rgb, depth_m, mask, pose in keyframes:
             self._add_keyframe(index, self._prepare(rgb, depth_m, mask, 0), np.asarray(pose, np.float64))
         self.history = [np.asarray(p, np.float64) for p in recent_poses[-self.config.velocity_window:]]
@@ -410,11 +422,25 @@ class OnlineTracker:
             return pose
         return refined
 
-    def _add_keyframe(self, index: int, frame: _Frame, pose: np.ndarray) -> Keyframe:
+    def _frame_complexity(self, frame: _Frame) -> float:
+        """Geometric complexity (mean local curvature) of the frame's masked depth."""
+        if frame.cloud is None:
+            frame.cloud = frame_cloud(frame.depth_m, self.K, frame.mask, self.config.voxel_m)
+        return geometric_complexity(frame.cloud, self.config.complexity_radius_m)
+
+    def _refine_splat(self, frame: _Frame, pose: np.ndarray) -> np.ndarray:
+        """3DGS render-and-compare of a new keyframe against the earlier keyframes' Gaussians."""
+        refined, result, accepted = self.splats.refine(frame.rgb, frame.depth_m, frame.mask, pose)
+        if result is not None:
+            frame.flags |= FLAG_GS_REFINED if accepted else FLAG_GS_REJECTED
+        return refined
+
+    def _add_keyframe(self, index: int, frame: _Frame, pose: np.ndarray, complexity: float | None = None
+                      ) -> Keyframe:
         cfg = self.config
+        if complexity is None:
+            complexity = self._frame_complexity(frame)
         cloud = frame.cloud
-        if cloud is None:
-            cloud = frame_cloud(frame.depth_m, self.K, frame.mask, cfg.voxel_m)
         xyz, valid = lift(frame.keypoints.points, frame.depth_m, self.K)
         keypoints = frame.keypoints.subset(valid)
         xyz = xyz[valid]
@@ -428,8 +454,11 @@ class OnlineTracker:
         kf = Keyframe(index, pose.copy(), frame.track_image, frame.dense_image, frame.depth_m, frame.mask, keypoints,
                       xyz, query_px, query_xyz, tensors,
                       sample_target(frame.photo_image, frame.depth_m, frame.mask, self.K, pose, cfg.photometric_points),
-                      frame.low_texture, geometric_complexity(cloud, cfg.complexity_radius_m))
+                      frame.low_texture, complexity)
         self.keyframes.append(kf)
+        if cfg.splat.applies(complexity) or (cfg.splat.mode == "auto" and not self.splats):
+            # Keyframes of smooth geometry (and the first one) feed the render-and-compare pool.
+            self.splats.add(index, frame.rgb, frame.depth_m, frame.mask, pose)
         self.model.add(cloud, pose)
         self._reset_chain(kf)
         return kf

@@ -68,3 +68,25 @@ def test_bad_config_and_first_frame():
         TrackerConfig(mode="magic")
     with pytest.raises(ValueError, match="first frame needs a non-empty mask"):
         OnlineTracker(np.eye(3)).step(np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4), np.float32), None)
+
+
+def test_refine_gs_runs_render_and_compare_on_keyframes(box_sequence):
+    from gtr.results import FLAG_GS_REFINED, FLAG_GS_REJECTED
+    from gtr.splat.keyframes import SplatRefineConfig
+    tracker, results = track(box_sequence, TrackerConfig(splat=SplatRefineConfig(mode="gs")))
+    keyframes = [r for r in results if r.keyframe]
+    assert len(tracker.splats) == len(keyframes)
+    assert all(r.flags & (FLAG_GS_REFINED | FLAG_GS_REJECTED) for r in keyframes[1:])
+    assert all("gs_refine" in r.timings_ms for r in keyframes[1:])
+    metrics = evaluate_poses(np.stack([r.ob_in_cam for r in results]), box_sequence.gt_poses(), MODEL_POINTS)
+    # Measured 2026-12-13: gs refinement is less precise than the ICP + photometric refinement it follows.
+    assert metrics.R_err_deg < 1.5 and metrics.T_err_mm < 3.0, metrics
+
+
+def test_refine_auto_only_touches_smooth_keyframes():
+    from gtr.splat.keyframes import SplatRefineConfig
+    auto = SplatRefineConfig(mode="auto", complexity_threshold=0.008)
+    assert auto.applies(0.005) and not auto.applies(0.02) and not auto.applies(float("nan"))
+    assert SplatRefineConfig(mode="gs").applies(0.5) and not SplatRefineConfig(mode="icp").applies(0.0)
+    with pytest.raises(ValueError, match="refine mode"):
+        SplatRefineConfig(mode="always")

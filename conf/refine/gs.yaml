@@ -1,0 +1,30 @@
+# Refinement: ICP-style rounds on the fused keyframe model (associate, then a joint photometric (warped
+# last keyframe, locally normalised) + point-to-plane Levenberg-Marquardt on the pose). refine=icp never
+# runs 3DGS render-and-compare; refine=auto adds it on smooth keyframes; refine=gs on every keyframe.
+refine_all_frames: true          # the paper refines keyframes only; false reproduces that
+voxel_m: 0.003
+icp_distances_m: [0.01, 0.004]
+icp_min_fitness: 0.3
+icp_max_correction_deg: 8.0
+icp_max_correction_m: 0.02
+photometric_points: 1500
+photometric_blur_px: [3.0, 1.0]
+refine_iterations: 5
+geometric_sigma_m: 0.001
+anchor_points: 5.0
+anchor_points_lost: 1000.0
+splat:
+  mode: gs                     # icp | auto (when geometric complexity < complexity_threshold) | gs
+  complexity_threshold: 0.008    # mean local curvature λ1/(λ1+λ2+λ3) of the keyframe's depth
+  stride_px: 2                   # one Gaussian per stride² masked pixels of each keyframe
+  fit_iterations: 20             # Adam steps fitting a new keyframe's Gaussians to its own view
+  neighbours: 3                  # earlier keyframes, nearest in orientation, rendered as the frozen model
+  max_correction_deg: 3.0        # larger changes than these are rejected (flag gs_rejected)
+  max_correction_m: 0.01
+  render: ${render}               # torch | gsplat (top-level render=)
+  pose:
+    levels: [4, 2]               # image pyramid (downscale factors), coarse to fine
+    iterations: [30, 30]         # Adam steps per level at most (early stopping)
+    lambda_colour: 1.0           # L1 of locally normalised grey images (shading-robust)
+    lambda_depth: 50.0           # per metre, L1 of rendered depth Σ zαT
+    lambda_alpha: 0.5            # silhouette

@@ -1,0 +1,1 @@
+"""Loop closure and sparse reprojection pose-graph optimisation over keyframes (DESIGN §5)."""

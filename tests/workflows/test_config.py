@@ -1,0 +1,20 @@
+"""Every refine option composes into a TrackerConfig (the Hydra groups and the dataclasses agree)."""
+
+from __future__ import annotations
+
+import pytest
+from hydra import compose, initialize_config_module
+from omegaconf import OmegaConf
+
+from workflows.track import tracker_config
+
+
+@pytest.mark.parametrize("refine", ["icp", "auto", "gs"])
+def test_refine_groups_compose(refine):
+    with initialize_config_module("conf", version_base=None):
+        cfg = compose("config", overrides=[f"refine={refine}", "input=x", "output=y", "render=gsplat"])
+    config = tracker_config(OmegaConf.to_container(cfg.tracker, resolve=True),
+                            OmegaConf.to_container(cfg.refine, resolve=True))
+    assert config.splat.mode == refine
+    assert config.splat.render == "gsplat" and config.splat.pose.render == "gsplat"
+    assert config.splat.pose.levels == (4, 2)
