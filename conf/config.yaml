@@ -2,6 +2,7 @@
 defaults:
   - tracker: auto
   - refine: icp
+  - pgo: "off"
   - recon: keyframe_tsdf
   - ray: local
   - synth: demo

@@ -36,3 +36,6 @@ class FrameResult:
     flags: int = 0
     timings_ms: dict[str, float] = field(default_factory=dict)
     mask: np.ndarray | None = None
+    # After a loop closure: the pose-graph-corrected pose of every keyframe so far (frame index -> 4x4).
+    # Earlier frames are re-expressed relative to their (last preceding) keyframe by the caller.
+    corrected_keyframes: dict[int, np.ndarray] = field(default_factory=dict)

@@ -226,6 +226,14 @@ class RunStore:
         """[N, 4, 4] stored ob_in_cam (NaN where not yet tracked)."""
         return np.asarray(self.group["results/ob_in_cam"][...])
 
+    def keyframe_flags(self) -> np.ndarray:
+        """[N] bool keyframe flags."""
+        return np.asarray(self.group["results/keyframe"][...]).astype(bool)
+
+    def rewrite_poses(self, upto: int, poses: np.ndarray) -> None:
+        """Overwrite the stored poses of frames 0..upto (after a loop closure), all at once."""
+        self.group["results/ob_in_cam"][: upto + 1] = np.asarray(poses, np.float64)
+
     def keyframes(self) -> np.ndarray:
         """Indices of frames flagged as keyframes."""
         return np.flatnonzero(np.asarray(self.group["results/keyframe"][...]))

@@ -19,7 +19,8 @@ import trimesh
 import yaml
 
 from gtr.io.sequence import open_sequence
-from gtr.metrics.pose import evaluate_poses
+from gtr.geometry import geodesic_deg
+from gtr.metrics.pose import align_first_frame, evaluate_poses
 from gtr.metrics.report import model_points
 from gtr.synth.generate import SynthSpec, generate_sequence
 from gtr.synth.objects import PROCEDURAL_OBJECTS
@@ -39,6 +40,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--sweep", action="append", default=[],
                    help="a Hydra sweep override, e.g. tracker=auto,points (repeatable)")
     p.add_argument("--no-baseline", action="store_true")
+    p.add_argument("--collect-only", action="store_true",
+                   help="re-tabulate the runs already under OUT/runs (no generation, no tracking)")
     return p
 
 
@@ -88,8 +91,23 @@ def collect(sweep_dir: Path) -> list[dict]:
         timings = json.loads((job / "timings.json").read_text())
         rows.append({"config": config or "tracker=auto refine=icp (defaults)", "sequence": sequence.name, **{
             k: metrics.get(k) for k in ("R_err_deg", "T_err_mm", "ADD_auc", "ADDS_auc", "CD_mm", "F_score")},
+            "R_end_turn_deg": end_of_turn_error(job / "ob_in_cam", sequence),
             "fps": timings["stages_s"].get("track_fps"), "median_ms": timings["tracker_median_ms"]})
     return rows
+
+
+def end_of_turn_error(pose_folder: Path, sequence: Path) -> float | None:
+    """Rotation error (°, first-frame aligned) at the last frame of the turntable phase, from synth.json."""
+    info_path = sequence / "synth.json"
+    if not info_path.is_file() or not pose_folder.is_dir():
+        return None
+    info = json.loads(info_path.read_text())
+    frames = int(info["spec"]["frames"])
+    last = max(int(round(info["trajectory"]["turn_fraction"] * frames)) - 1, 0)
+    seq = open_sequence(sequence, check_images=False)
+    predicted = np.stack([np.loadtxt(pose_folder / f"{frame_id}.txt") for frame_id in seq.frame_ids])
+    aligned = align_first_frame(predicted, seq.gt_poses())
+    return float(geodesic_deg(aligned[last][:3, :3], seq.gt_poses()[last][:3, :3]))
 
 
 def table(rows: list[dict], objects: list[str], noises: list[str]) -> str:
@@ -122,12 +140,24 @@ def main(argv: list[str]) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     objects, noises = args.objects.split(","), args.noise.split(",")
     sequences = generate(args)
-    rows = collect(run_multirun(args, sequences))
+    rows = collect((args.out / "runs").resolve() if args.collect_only else run_multirun(args, sequences))
     if not args.no_baseline:
         for sequence in sequences:
             metrics = baseline(sequence)
             rows.append({"config": BASELINE, "sequence": sequence.name, **metrics, "CD_mm": None})
     text = table(rows, objects, noises)
+    ends = [r for r in rows if r.get("R_end_turn_deg") is not None]
+    if ends:
+        text += ("\n\nRotation error (°) at the last frame of the turntable phase\n\n| config | "
+                 + " | ".join(f"{o}_{n}" for n in noises for o in objects) + " |\n|---|"
+                 + "---|" * (len(objects) * len(noises)) + "\n")
+        for config in dict.fromkeys(r["config"] for r in ends):
+            cells = []
+            for n in noises:
+                for o in objects:
+                    match = [r for r in ends if r["config"] == config and r["sequence"] == f"{o}_{n}"]
+                    cells.append(f"{match[0]['R_end_turn_deg']:.2f}" if match else "–")
+            text += f"| {config} | " + " | ".join(cells) + " |\n"
     speed = [f"| {r['config']} | {r['sequence']} | {r['fps']:.1f} | " + ", ".join(
         f"{k} {v:.0f}" for k, v in sorted(r["median_ms"].items())) + " |" for r in rows if "median_ms" in r]
     report = (text + "\n\nTracking speed (frames/s over the whole sequence; median ms per frame and stage)\n\n"

@@ -79,7 +79,7 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
     log.info("ingest: %d frames written; store: %s", result["written"], result["status"])
 
     mark = time.perf_counter()
-    config = tracker_config(_plain(cfg.tracker), _plain(cfg.refine))
+    config = tracker_config(_plain(cfg.tracker), _plain(cfg.refine), _plain(cfg.pgo))
     actor = ray.remote(**actor_options(cfg.ray))(TrackingActor).remote(str(store_path), vars(config))
     tracked = ray.get(actor.run.remote(bool(cfg.progress)))
     ray.kill(actor)

@@ -8,15 +8,16 @@ import logging
 import numpy as np
 from tqdm import tqdm
 
+from gtr.pgo.loop import reexpress_poses
 from gtr.tracking.tracker import OnlineTracker, TrackerConfig
 from storage.store import RunStore
 
 log = logging.getLogger("gtr")
 
 
-def tracker_config(tracker: dict, refine: dict) -> TrackerConfig:
-    """A TrackerConfig from the ``tracker`` and ``refine`` config groups."""
-    return TrackerConfig(**{**tracker, **refine})
+def tracker_config(tracker: dict, refine: dict, pgo: dict | None = None) -> TrackerConfig:
+    """A TrackerConfig from the ``tracker``, ``refine`` and ``pgo`` config groups."""
+    return TrackerConfig(**{**tracker, **refine, **({"pgo": pgo} if pgo is not None else {})})
 
 
 class TrackingActor:
@@ -38,7 +39,18 @@ class TrackingActor:
         for index in tqdm(range(start, store.n_frames), desc="track", disable=not progress, leave=False):
             result = tracker.step(store.rgb(index), store.depth_m(index), store.mask(index), index=index)
             store.write_result(index, result)
+            if result.corrected_keyframes:  # a loop closed: re-express every earlier frame
+                _apply_corrections(store, index, result.corrected_keyframes)
+        corrected = tracker.finish()  # a loop still waiting for its nearest keyframe closes now
+        if corrected:
+            _apply_corrections(store, store.n_frames - 1, corrected)
         return {"tracked": store.n_frames - start, "resumed_at": start if start > 0 else None}
+
+
+def _apply_corrections(store: RunStore, upto: int, corrected: dict[int, np.ndarray]) -> None:
+    """Re-express the stored poses of frames 0..upto after a loop closure corrected their keyframes."""
+    store.rewrite_poses(upto, reexpress_poses(store.poses()[:upto + 1], store.keyframe_flags()[:upto + 1],
+                                              corrected))
 
 
 def restore_from_store(tracker: OnlineTracker, store: RunStore, start: int) -> None:

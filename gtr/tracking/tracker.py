@@ -39,6 +39,8 @@ from gtr.tracking.geometry3d import (ObjectModel, associate, frame_cloud, geomet
 from gtr.tracking.matching import DenseMatcher, match_descriptors, track_points
 from gtr.tracking.registration import register
 from gtr.splat.keyframes import KeyframeSplats, SplatRefineConfig
+from gtr.pgo.graph import EdgeMatches, optimise_pose_graph
+from gtr.pgo.loop import LoopDetector, PGOConfig
 
 MODES = ("auto", "points", "dense")
 
@@ -87,8 +89,11 @@ class TrackerConfig:
     min_motion_m: float = 0.002             # ... or this translation relative to the keyframe
     min_contradiction_deg: float = 1.5      # predicted turn above which "much less turn" is distrusted
     splat: SplatRefineConfig = field(default_factory=SplatRefineConfig)  # 3DGS render-and-compare (refine=)
+    pgo: PGOConfig = field(default_factory=PGOConfig)                    # loop closure + pose graph (pgo=)
 
     def __post_init__(self) -> None:
+        if isinstance(self.pgo, dict):
+            self.pgo = PGOConfig(**self.pgo)
         if isinstance(self.splat, dict):
             self.splat = SplatRefineConfig(**self.splat)
         if self.mode not in MODES:
@@ -115,6 +120,7 @@ class Keyframe:
     photometric: PhotometricTarget  # strong-gradient pixels for the joint refinement
     low_texture: bool
     geometric_complexity: float
+    edge: EdgeMatches | None = None  # tracked matches from the previous keyframe (nodes: keyframe list indices)
 
 
 @dataclass
@@ -132,6 +138,7 @@ class _Frame:
     flags: int = 0
     timings: dict[str, float] = field(default_factory=dict)
     cloud: o3d.geometry.PointCloud | None = None  # the masked depth as a cloud, once refinement built it
+    matches: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (kf px, kf depth m, frame px) used
 
 
 class OnlineTracker:
@@ -151,6 +158,9 @@ class OnlineTracker:
         self.chain_image: np.ndarray | None = None
         self.chain_px = np.zeros((0, 2), np.float32)
         self.chain_alive = np.zeros(0, bool)
+        self.loop = LoopDetector(self.config.pgo, self.config.keyframe_rotation_deg)
+        self.corrections: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # last PGO: frame -> (old, new) pose
+        self._pending_loop: tuple | None = None  # (distance°, keyframe node, frame, tracked px, ok) awaiting closure
 
     # ----------------------------------------------------------------------------- public
     def step(self, rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray | None, index: int | None = None
@@ -206,8 +216,14 @@ class OnlineTracker:
         if not is_rigid(pose, atol=1e-5):  # never write (or keyframe) a non-rigid pose
             pose = self.history[-1].copy()
             frame.flags |= FLAG_LOST
+        self.corrections = {}
         if is_keyframe:
             self._add_keyframe(index, frame, pose, complexity)
+            if self.config.pgo.enabled:
+                mark = time.perf_counter()
+                if self._close_loop(frame):
+                    pose = self.keyframes[-1].ob_in_cam.copy()
+                frame.timings["loop"] = (time.perf_counter() - mark) * 1000
         self.history.append(pose)
         self.history = self.history[-self.config.velocity_window:]
         return self._result(frame, pose, is_keyframe, complexity, start)
@@ -301,6 +317,7 @@ class OnlineTracker:
         frame.timings["match"] = (time.perf_counter() - mark) * 1000
         mark = time.perf_counter()
         src, dst = src[good], dst[good]
+        frame.matches = (ref_px[good], src[:, 2].copy(), cur_px[good])
         solved = self._solve(src, dst, ref_px[good], cur_px[good], predicted @ invert_pose(kf.ob_in_cam))
         frame.timings["solve"] = (time.perf_counter() - mark) * 1000
         if solved is None:
@@ -390,24 +407,28 @@ class OnlineTracker:
         geometry cannot see are not dragged by the partial view's boundary; implausible corrections
         are rejected.
         """
+        frame.cloud = frame_cloud(frame.depth_m, self.K, frame.mask, self.config.voxel_m)
+        return self._refine_against(frame, pose, self.model, self.keyframes[-1])
+
+    def _refine_against(self, frame: _Frame, pose: np.ndarray, model: ObjectModel, keyframe: Keyframe
+                        ) -> np.ndarray:
+        """The refinement of :meth:`_refine` against a given model and photometric keyframe."""
         cfg = self.config
-        frame.cloud = frame_cloud(frame.depth_m, self.K, frame.mask, cfg.voxel_m)
         points = np.asarray(frame.cloud.points)
-        if len(self.model) < 50 or len(points) < 50:
+        if len(model) < 50 or len(points) < 50:
             return pose
         # Low texture: the image term would mostly see shading, which stays put; geometry alone decides.
         # Lost: no texture evidence supports the start, so the image term would only pull toward "still".
         use_image = not (frame.low_texture or frame.flags & FLAG_LOST)
-        photometric = self.keyframes[-1].photometric if use_image else None
-        corners = np.asarray(self.model.cloud.get_axis_aligned_bounding_box().get_box_points())
+        photometric = keyframe.photometric if use_image else None
+        corners = np.asarray(model.cloud.get_axis_aligned_bounding_box().get_box_points())
         refined = pose
         for round_index, gate in enumerate(cfg.icp_distances_m):
-            frame_idx, model_idx, fitness = associate(points, self.model, refined, gate)
+            frame_idx, model_idx, fitness = associate(points, model, refined, gate)
             if fitness < cfg.icp_min_fitness or len(frame_idx) < 10:
                 frame.flags |= FLAG_ICP_REJECTED
                 return pose
-            geometric = GeometricTarget(points[frame_idx], self.model.points[model_idx],
-                                        self.model.normals[model_idx])
+            geometric = GeometricTarget(points[frame_idx], model.points[model_idx], model.normals[model_idx])
             # A lost frame's start is the motion prediction: hold it firmly where geometry is blind.
             anchor = cfg.anchor_points_lost if frame.flags & FLAG_LOST else cfg.anchor_points
             # Coarse-to-fine image levels in the first round; later rounds only polish at the finest.
@@ -421,6 +442,115 @@ class OnlineTracker:
             frame.flags |= FLAG_ICP_REJECTED
             return pose
         return refined
+
+    def _edge_to(self, frame: _Frame, pose: np.ndarray) -> EdgeMatches | None:
+        """Matches previous keyframe -> this one for the pose graph.
+
+        ``pgo.consecutive_edges = estimated`` (default): the previous keyframe's query points moved by the
+        refined relative pose — the refinement is more precise than the raw tracks (LK lags on curved
+        surfaces), so the chain keeps its accuracy and PGO only spreads the loop's discrepancy along it.
+        ``tracked``: the raw tracked matches (that fallback to estimated where tracking gave none)."""
+        if not self.keyframes:
+            return None
+        prev = self.keyframes[-1]
+        i, j = len(self.keyframes) - 1, len(self.keyframes)
+        limit = self.config.pgo.max_matches_per_edge
+        tracked = self.config.pgo.consecutive_edges == "tracked"
+        if tracked and frame.matches is not None and len(frame.matches[0]) >= self.config.min_inliers:
+            src, depth, dst = frame.matches
+        elif len(prev.query_xyz):
+            motion = pose @ invert_pose(prev.ob_in_cam)
+            src, depth = prev.query_px, prev.query_xyz[:, 2]
+            dst = project(transform_points(motion, prev.query_xyz), self.K)
+        else:
+            return None
+        step = max(1, int(np.ceil(len(src) / limit)))
+        return EdgeMatches(i, j, np.asarray(src[::step], np.float64), np.asarray(depth[::step], np.float64),
+                           np.asarray(dst[::step], np.float64))
+
+    def _close_loop(self, frame: _Frame) -> bool:
+        """Detect a loop back to the canonical keyframe; once found, wait while the turn keeps coming
+        closer to the canonical view, then close at the nearest keyframe (a loop edge across a smaller
+        view change is more precise). True if a loop closed on this keyframe."""
+        cfg = self.config
+        canon_index = self.loop.canonical
+        if canon_index >= len(self.keyframes) - 1:
+            return False
+        canon, current = self.keyframes[canon_index], self.keyframes[-1]
+        distance = self.loop.distance_deg(canon.ob_in_cam, current.ob_in_cam)
+        if self._pending_loop is not None:
+            if distance < self._pending_loop[0]:
+                self._pending_loop = None  # still approaching: re-measure at this keyframe below
+            else:
+                return self._finish_pending_loop()
+        low = float(np.mean([kf.low_texture for kf in self.keyframes]))
+        if not self.loop.should_measure(canon.ob_in_cam, current.ob_in_cam, low) or len(canon.query_px) == 0:
+            return False
+        motion = current.ob_in_cam @ invert_pose(canon.ob_in_cam)
+        predicted = project(transform_points(motion, canon.query_xyz), self.K)
+        tracked, ok = track_points(canon.track_image, frame.track_image, canon.query_px, predicted,
+                                   window=cfg.lk_window_px, fb_threshold_px=cfg.fb_threshold_px)
+        h, w = frame.mask.shape
+        inside = (predicted[:, 0] >= 0) & (predicted[:, 0] < w) & (predicted[:, 1] >= 0) & (predicted[:, 1] < h)
+        cu = np.clip(np.round(tracked[:, 0]).astype(int), 0, w - 1)
+        cv_ = np.clip(np.round(tracked[:, 1]).astype(int), 0, h - 1)
+        ok &= inside & frame.mask[cv_, cu]
+        if not self.loop.triggers(canon.ob_in_cam, current.ob_in_cam, float(ok.mean())):
+            return False
+        self._pending_loop = (distance, len(self.keyframes) - 1, frame, tracked, ok)
+        if distance <= cfg.keyframe_rotation_deg / 2:
+            return self._finish_pending_loop()  # as close as keyframes get
+        return False
+
+    def finish(self) -> dict[int, np.ndarray]:
+        """Close a loop still waiting at the end of the sequence; returns the corrected keyframe poses
+        (frame index -> 4x4), empty if nothing changed. Call once after the last frame."""
+        self.corrections = {}
+        if self._pending_loop is not None:
+            self._finish_pending_loop()
+        return {i: new for i, (_, new) in self.corrections.items()}
+
+    def _finish_pending_loop(self) -> bool:
+        """Optimise the keyframe pose graph with the pending loop edge; re-express every keyframe (and
+        the fused model) and record the corrections. True if the loop edge survived verification."""
+        cfg = self.config
+        _, node, frame, tracked, ok = self._pending_loop
+        self._pending_loop = None
+        canon_index = self.loop.canonical
+        canon, closing_kf = self.keyframes[canon_index], self.keyframes[node]
+        edges = [kf.edge for kf in self.keyframes[1:] if kf.edge is not None]
+        step = max(1, int(np.ceil(ok.sum() / cfg.pgo.max_matches_per_edge)))
+        src_px, src_xyz = canon.query_px[ok][::step], canon.query_xyz[ok][::step]
+        if cfg.pgo.closing_edge == "refined":
+            # The closing keyframe refined against the canonical keyframe alone (its cloud and image):
+            # the loop's relative pose without the chain's drift, as precise as the tracker's refinement.
+            canon_model = ObjectModel(cfg.voxel_m)
+            canon_model.add(frame_cloud(canon.depth_m, self.K, canon.mask, cfg.voxel_m), canon.ob_in_cam)
+            flags = frame.flags
+            closed_pose = self._refine_against(frame, closing_kf.ob_in_cam, canon_model, canon)
+            frame.flags = flags  # a rejected closing refinement is not a flag of the frame itself
+            dst_px = project(transform_points(closed_pose @ invert_pose(canon.ob_in_cam), src_xyz), self.K)
+        else:
+            dst_px = tracked[ok][::step]
+        closing = EdgeMatches(canon_index, node, src_px.astype(np.float64), src_xyz[:, 2].astype(np.float64),
+                              np.asarray(dst_px, np.float64))
+        poses = np.stack([kf.ob_in_cam for kf in self.keyframes])
+        result = optimise_pose_graph(poses, edges + [closing], self.K, kernel=cfg.pgo.kernel,
+                                     deltas_px=cfg.pgo.deltas_px, iterations=cfg.pgo.iterations,
+                                     drift_deg_per_keyframe=cfg.pgo.drift_deg_per_keyframe,
+                                     min_gate_deg=cfg.pgo.min_gate_deg)
+        self.loop.closed(len(self.keyframes) - 1)
+        if not result.edges_kept[-1]:
+            return False  # the closing edge failed verification: nothing to correct
+        current = self.keyframes[-1]
+        self.corrections = {kf.index: (kf.ob_in_cam.copy(), result.poses[k]) for k, kf in enumerate(self.keyframes)}
+        self.model = ObjectModel(cfg.voxel_m)
+        for k, kf in enumerate(self.keyframes):
+            kf.ob_in_cam = result.poses[k].copy()
+            self.model.add(frame_cloud(kf.depth_m, self.K, kf.mask, cfg.voxel_m), kf.ob_in_cam)
+        old_current = self.corrections[current.index][0]
+        self.history = [current.ob_in_cam @ invert_pose(old_current) @ p for p in self.history]
+        return True
 
     def _frame_complexity(self, frame: _Frame) -> float:
         """Geometric complexity (mean local curvature) of the frame's masked depth."""
@@ -454,7 +584,7 @@ class OnlineTracker:
         kf = Keyframe(index, pose.copy(), frame.track_image, frame.dense_image, frame.depth_m, frame.mask, keypoints,
                       xyz, query_px, query_xyz, tensors,
                       sample_target(frame.photo_image, frame.depth_m, frame.mask, self.K, pose, cfg.photometric_points),
-                      frame.low_texture, complexity)
+                      frame.low_texture, complexity, self._edge_to(frame, pose))
         self.keyframes.append(kf)
         if cfg.splat.applies(complexity) or (cfg.splat.mode == "auto" and not self.splats):
             # Keyframes of smooth geometry (and the first one) feed the render-and-compare pool.
@@ -468,7 +598,7 @@ class OnlineTracker:
         frame.timings["total"] = (time.perf_counter() - start) * 1000
         return FrameResult(ob_in_cam=pose, keyframe=keyframe, appearance_complexity=frame.complexity,
                            geometric_complexity=complexity, flags=frame.flags, timings_ms=dict(frame.timings),
-                           mask=frame.mask)
+                           mask=frame.mask, corrected_keyframes={i: new for i, (_, new) in self.corrections.items()})
 
 
 def _unique_points(points: np.ndarray, min_distance_px: float = 2.0) -> np.ndarray:

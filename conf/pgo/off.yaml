@@ -1,0 +1,2 @@
+# Loop closure and pose-graph optimisation off (the tracker's poses are final).
+enabled: false
