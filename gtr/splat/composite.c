@@ -4,7 +4,8 @@
  * Same maths as the pure-PyTorch reference (_CompositePairs in rasterize.py), which the tests hold it
  * equal to. Tiles are processed in parallel; each pixel walks its tile's depth-sorted Gaussians and
  * stops once the transmittance falls to T_MIN. The backward walks the same list from the back,
- * recovering T_i = T_{i+1} / (1 - alpha_i) as in 3DGS, with one gradient buffer per thread.
+ * recovering T_i = T_{i+1} / (1 - alpha_i) as in 3DGS, with one gradient buffer per thread (static
+ * schedule, so a given thread count always sums in the same order: gradients are deterministic).
  *
  * Gaussian arrays (M rows, float32, C-contiguous): mean2d [M,2] (u, v pixels), conic [M,3] (a, b, c),
  * opacity [M], radius [M] (pixels), features [M,F]. rows [P] (int64): Gaussian index of every
@@ -91,7 +92,7 @@ void composite_backward(const float *mean2d, const float *conic, const float *op
     float *buffers = (float *)calloc((size_t)threads * M * stride, sizeof(float));
 #ifdef _OPENMP
     omp_set_num_threads(threads);
-#pragma omp parallel for schedule(dynamic, 4)
+#pragma omp parallel for schedule(static)
 #endif
     for (int t = 0; t < tiles_x * tiles_y; ++t) {
 #ifdef _OPENMP

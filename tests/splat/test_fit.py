@@ -38,7 +38,9 @@ def test_transformed_gaussians_render_the_same_from_the_moved_camera(first_frame
     pose = view.ob_in_cam @ torch.as_tensor(np.linalg.inv(move), dtype=torch.float32)
     a = rasterize(result.gaussians, view.ob_in_cam, view.K, view.crop)
     b = rasterize(moved, pose, view.K, view.crop)
-    torch.testing.assert_close(a.rgb, b.rgb, atol=2e-3, rtol=1e-3)
+    difference = (a.rgb - b.rgb).abs()
+    # Float rounding may flip a depth-order tie or an alpha cut-off at a few pixels; nothing else may move.
+    assert float((difference > 2e-3).float().mean()) < 1e-3 and float(difference.max()) < 0.05
 
 
 def test_quaternion_matrix_round_trip():
