@@ -40,7 +40,7 @@ def test_transformed_gaussians_render_the_same_from_the_moved_camera(first_frame
     b = rasterize(moved, pose, view.K, view.crop)
     difference = (a.rgb - b.rgb).abs()
     # Float rounding may flip a depth-order tie or an alpha cut-off at a few pixels; nothing else may move.
-    assert float((difference > 2e-3).float().mean()) < 1e-3 and float(difference.max()) < 0.05
+    assert float((difference > 2e-3).float().mean()) < 1e-3 and float(difference.mean()) < 1e-4
 
 
 def test_quaternion_matrix_round_trip():
