@@ -226,6 +226,33 @@ class RunStore:
         """[N, 4, 4] stored ob_in_cam (NaN where not yet tracked)."""
         return np.asarray(self.group["results/ob_in_cam"][...])
 
+    # ------------------------------------------------------------------------------ virtual views
+    def write_views(self, views: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], K: np.ndarray) -> None:
+        """Store rendered RGB-D views ``(rgb uint8 [h,w,3], depth m [h,w], mask [h,w], ob_in_cam 4x4)``
+        (replacing earlier ones); the ``views`` group is complete once its ``count`` attribute is set."""
+        if "views" in self.group:
+            del self.group["views"]
+        views_group = self.group.create_group("views")
+        n = len(views)
+        h, w = views[0][1].shape if n else (0, 0)
+        views_group.create_array("K", data=np.asarray(K, np.float64))
+        views_group.create_array("rgb", data=np.stack([v[0] for v in views]).astype(np.uint8),
+                                 chunks=(1, h, w, 3), compressors=_FAST)
+        views_group.create_array("depth", data=np.stack([v[1] for v in views]).astype(np.float32),
+                                 chunks=(1, h, w), compressors=_FAST)
+        views_group.create_array("mask", data=np.stack([v[2] for v in views]).astype(np.uint8),
+                                 chunks=(1, h, w), compressors=_FAST)
+        views_group.create_array("ob_in_cam", data=np.stack([v[3] for v in views]).astype(np.float64))
+        views_group.attrs["count"] = n  # written last: a half-written group has no count
+
+    def views(self) -> tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], np.ndarray] | None:
+        """The stored virtual views and their K, or None when none were completely written."""
+        if "views" not in self.group or "count" not in self.group["views"].attrs:
+            return None
+        g = self.group["views"]
+        rgb, depth, mask, poses = (np.asarray(g[name][...]) for name in ("rgb", "depth", "mask", "ob_in_cam"))
+        return [(rgb[i], depth[i], mask[i].astype(bool), poses[i]) for i in range(len(poses))], np.asarray(g["K"][...])
+
     def keyframe_flags(self) -> np.ndarray:
         """[N] bool keyframe flags."""
         return np.asarray(self.group["results/keyframe"][...]).astype(bool)

@@ -7,7 +7,6 @@ from pathlib import Path
 import numpy as np
 
 from gtr.metrics.report import write_pose_folder
-from gtr.recon.tsdf import TsdfConfig, fuse_tsdf
 from gtr.results import flag_names
 from storage.store import RunStore
 
@@ -30,15 +29,3 @@ def write_pose_outputs(store_path: str, out_dir: str) -> dict:
     timings = store.group["results/timings_ms"]
     per_stage = {name: float(np.nanmedian(timings[name][...])) for name, _ in timings.arrays()}
     return {"keyframes": int(len(keyframes)), "flags": counts, "median_ms": per_stage}
-
-
-def fuse_keyframe_mesh(store_path: str, mesh_path: str, recon: dict) -> dict:
-    """TSDF-fuse the masked keyframes with their poses into ``mesh_path`` (object frame)."""
-    store = RunStore.open(store_path, mode="r")
-    frames = []
-    for index in store.keyframes():
-        result = store.result(int(index))
-        frames.append((store.rgb(int(index)), store.depth_m(int(index)), result.mask, result.ob_in_cam))
-    mesh = fuse_tsdf(frames, store.K, TsdfConfig(**recon))
-    mesh.export(mesh_path)
-    return {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))}

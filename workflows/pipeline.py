@@ -22,7 +22,8 @@ from gtr.synth.trajectory import TurntableTrajectory
 from storage.store import RunStore
 from gtr.metrics.report import evaluate_run
 from workflows.ingest import ingest_sequence
-from workflows.outputs import fuse_keyframe_mesh, write_pose_outputs
+from workflows.outputs import write_pose_outputs
+from workflows.reconstruct import reconstruct
 from workflows.runtime import actor_options, ensure_ray, remote_options
 from workflows.track import TrackingActor, tracker_config
 
@@ -93,13 +94,7 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
              summary["keyframes"], summary["flags"] or "none")
 
     mark = time.perf_counter()
-    store = RunStore.open(store_path)
-    mesh_path = out_dir / "mesh.ply"
-    if not (store.stage_done("recon") and mesh_path.is_file()):
-        fuse = ray.remote(**remote_options(cfg.ray))(fuse_keyframe_mesh)
-        mesh_info = ray.get(fuse.remote(str(store_path), str(mesh_path), _plain(cfg.recon)))
-        store.mark_stage_done("recon", mesh_info)
-        log.info("mesh: %d vertices -> %s", mesh_info["vertices"], mesh_path)
+    timings.update(reconstruct(store_path, out_dir, _plain(cfg.recon), cfg.ray, bool(cfg.progress)))
     timings["recon_s"] = time.perf_counter() - mark
 
     if seq.has_gt_poses:

@@ -30,6 +30,15 @@ def remote_options(ray_cfg: DictConfig) -> dict:
     return dict(OmegaConf.to_container(ray_cfg.remote, resolve=True))
 
 
+def offline_options(ray_cfg: DictConfig) -> dict:
+    """``ray.remote`` keyword arguments for the heavy offline tasks (``ray.offline``, else ``ray.remote``);
+    ``num_cpus`` is capped at what the running Ray cluster has, so a small machine never waits forever."""
+    options = dict(OmegaConf.to_container(ray_cfg.get("offline") or ray_cfg.remote, resolve=True))
+    if ray.is_initialized() and options.get("num_cpus"):
+        options["num_cpus"] = min(float(options["num_cpus"]), float(ray.cluster_resources().get("CPU", 1.0)))
+    return options
+
+
 def actor_options(ray_cfg: DictConfig) -> dict:
     """Keyword arguments for ``ray.remote(**options)`` on an actor class, from ``ray.actor``."""
     return dict(OmegaConf.to_container(ray_cfg.actor, resolve=True))

@@ -8,3 +8,7 @@ remote:
 actor:
   num_cpus: 1
   max_restarts: 0
+# Heavy offline tasks (3DGS fit, icosphere rendering): all the cores a single node offers here.
+offline:
+  num_cpus: 2
+  max_retries: 2

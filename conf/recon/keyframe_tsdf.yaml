@@ -1,4 +1,5 @@
-# First mesh: TSDF fusion of the masked keyframes with their final poses (open3d VoxelBlockGrid).
+# The cheaper mesh: TSDF fusion of the masked keyframes with their final poses (open3d VoxelBlockGrid).
+method: keyframe_tsdf
 voxel_m: 0.002
 block_resolution: 16
 block_count: 8000

@@ -1,0 +1,18 @@
+# The paper's shape extraction: fit 3DGS on all keyframes (final poses) -> render RGB-D from the 162
+# vertices of an icosphere (subdivision 2) around the object -> TSDF fusion -> mesh.ply; gaussians.ply beside it.
+method: gs_tsdf
+voxel_m: 0.002           # TSDF voxel (about 2 mm for 20 cm objects)
+block_resolution: 16
+block_count: 8000
+depth_max_m: 3.0
+trunc_voxels: 6.0
+gaussians:
+  stride_px: 4           # one Gaussian per stride² masked pixels of every keyframe
+  fit_iterations: 400    # Adam steps over all keyframes (one view per step)
+  fit_downscale: 2       # keyframes fitted at half resolution
+  subdivisions: 2        # icosphere subdivision: 162 views
+  view_px: 256           # virtual view size (square)
+  fov_deg: 40.0
+  margin: 1.15
+  min_alpha: 0.5         # rendered pixels with less coverage are not fused
+  render: ${render}

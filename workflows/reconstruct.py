@@ -1,0 +1,96 @@
+"""Offline reconstruction as resumable Ray tasks (DESIGN §5): fit 3DGS on all keyframes ->
+render RGB-D from the icosphere views -> TSDF fusion -> mesh.ply; or the direct keyframe TSDF.
+
+Each task reads its inputs from, and writes its outputs to, the store / run folder, and the driver marks
+a stage done in the store only after its output exists; running again skips finished stages, and Ray
+retries a failed task (``ray.remote.max_retries``) without touching the finished ones.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import ray
+
+from gtr.recon.gaussian_mesh import GaussianReconConfig, fit_keyframe_gaussians, gaussian_mesh_inputs
+from gtr.recon.tsdf import TsdfConfig, fuse_tsdf
+from gtr.splat.ply import read_gaussians_ply, write_gaussians_ply
+from storage.store import RunStore
+from workflows.runtime import offline_options, remote_options
+
+log = logging.getLogger("gtr")
+METHODS = ("keyframe_tsdf", "gs_tsdf")
+
+
+def _keyframes(store: RunStore) -> list:
+    frames = []
+    for index in store.keyframes():
+        result = store.result(int(index))
+        frames.append((store.rgb(int(index)), store.depth_m(int(index)), result.mask, result.ob_in_cam))
+    return frames
+
+
+def fit_gaussians(store_path: str, ply_path: str, config: dict, progress: bool) -> dict:
+    """Fit Gaussians on every keyframe with its final pose -> ``gaussians.ply`` (object frame)."""
+    store = RunStore.open(store_path, mode="r")
+    gaussians = fit_keyframe_gaussians(_keyframes(store), store.K, GaussianReconConfig(**config), progress)
+    write_gaussians_ply(ply_path, gaussians)
+    return {"gaussians": len(gaussians)}
+
+
+def render_views(store_path: str, ply_path: str, config: dict, progress: bool) -> dict:
+    """Render RGB-D from the icosphere's vertices around the fitted model into the store."""
+    gaussians = read_gaussians_ply(ply_path)
+    cfg = GaussianReconConfig(**config)
+    views, K = gaussian_mesh_inputs(gaussians, cfg, progress)
+    RunStore.open(store_path).write_views(views, K)
+    return {"views": len(views)}
+
+
+def fuse_views(store_path: str, mesh_path: str, tsdf: dict) -> dict:
+    """TSDF-fuse the stored virtual views -> ``mesh.ply`` (largest component, vertex colours)."""
+    stored = RunStore.open(store_path, mode="r").views()
+    if stored is None:
+        raise RuntimeError(f"{store_path}: no rendered views in the store; run the render_views stage first")
+    views, K = stored
+    mesh = fuse_tsdf(views, K, TsdfConfig(**tsdf))
+    mesh.export(mesh_path)
+    return {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))}
+
+
+def fuse_keyframes(store_path: str, mesh_path: str, tsdf: dict) -> dict:
+    """TSDF-fuse the masked keyframes with their poses -> ``mesh.ply`` (the cheaper route)."""
+    mesh = fuse_tsdf(_keyframes(RunStore.open(store_path, mode="r")), RunStore.open(store_path, mode="r").K,
+                     TsdfConfig(**tsdf))
+    mesh.export(mesh_path)
+    return {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))}
+
+
+def reconstruct(store_path: Path, out_dir: Path, recon: dict, ray_cfg, progress: bool) -> dict[str, float]:
+    """Run the configured route's stages that are not done yet; returns seconds per stage run."""
+    method = recon.get("method", "keyframe_tsdf")
+    if method not in METHODS:
+        raise ValueError(f"recon.method must be one of {METHODS}. Got {method!r}")
+    tsdf = {k: v for k, v in recon.items() if k not in ("method", "gaussians")}
+    light, heavy = remote_options(ray_cfg), offline_options(ray_cfg)
+    mesh_path, ply_path = out_dir / "mesh.ply", out_dir / "gaussians.ply"
+    if method == "keyframe_tsdf":
+        stages = [("recon", mesh_path, fuse_keyframes, (str(store_path), str(mesh_path), tsdf), light)]
+    else:
+        gs = dict(recon.get("gaussians") or {})
+        stages = [("gs_fit", ply_path, fit_gaussians, (str(store_path), str(ply_path), gs, progress), heavy),
+                  ("gs_views", None, render_views, (str(store_path), str(ply_path), gs, progress), heavy),
+                  ("recon", mesh_path, fuse_views, (str(store_path), str(mesh_path), tsdf), light)]
+    seconds: dict[str, float] = {}
+    for name, output, task, args, options in stages:
+        store = RunStore.open(store_path)
+        if store.stage_done(name) and (output is None or output.is_file()):
+            continue
+        mark = time.perf_counter()
+        info = ray.get(ray.remote(**options)(task).remote(*args))
+        RunStore.open(store_path).mark_stage_done(name, info)
+        seconds[name + "_s"] = time.perf_counter() - mark
+        log.info("%s: %s (%.1f s)", name, ", ".join(f"{k} {v}" for k, v in info.items()), seconds[name + "_s"])
+    return seconds
