@@ -23,7 +23,7 @@ from storage.store import RunStore
 from gtr.metrics.report import evaluate_run
 from workflows.ingest import ingest_sequence
 from workflows.outputs import write_pose_outputs
-from workflows.reconstruct import reconstruct
+from workflows.reconstruct import reconstruct, write_report
 from workflows.runtime import actor_options, ensure_ray, remote_options
 from workflows.track import TrackingActor, tracker_config
 
@@ -104,6 +104,11 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
         shape = f", CD {metrics['CD_mm']:.2f} mm, F {metrics['F_score']:.3f}" if "CD_mm" in metrics else ""
         log.info("metrics: R_err %.2f deg, T_err %.2f mm, ADD-S AUC %.1f%s", metrics["R_err_deg"],
                  metrics["T_err_mm"], metrics["ADDS_auc"], shape)
+    mark = time.perf_counter()
+    gt = seq.gt_poses() if seq.has_gt_poses else None
+    ray.get(ray.remote(**remote_options(cfg.ray))(write_report).remote(str(store_path), str(out_dir), gt))
+    timings["report_s"] = time.perf_counter() - mark
+    log.info("report: %s, %s", out_dir / "report.png", out_dir / "trajectory.png")
     timings["total_s"] = time.perf_counter() - start
     report = {"stages_s": {k: round(v, 3) for k, v in timings.items()}, "tracker_median_ms": summary["median_ms"],
               "keyframes": summary["keyframes"], "flags": summary["flags"]}

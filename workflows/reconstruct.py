@@ -24,6 +24,12 @@ log = logging.getLogger("gtr")
 METHODS = ("keyframe_tsdf", "gs_tsdf")
 
 
+def _peak_rss_mb() -> int:
+    """Peak resident memory of this (worker) process in MiB."""
+    import resource
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+
+
 def _keyframes(store: RunStore) -> list:
     frames = []
     for index in store.keyframes():
@@ -37,7 +43,7 @@ def fit_gaussians(store_path: str, ply_path: str, config: dict, progress: bool) 
     store = RunStore.open(store_path, mode="r")
     gaussians = fit_keyframe_gaussians(_keyframes(store), store.K, GaussianReconConfig(**config), progress)
     write_gaussians_ply(ply_path, gaussians)
-    return {"gaussians": len(gaussians)}
+    return {"gaussians": len(gaussians), "peak_rss_mb": _peak_rss_mb()}
 
 
 def render_views(store_path: str, ply_path: str, config: dict, progress: bool) -> dict:
@@ -46,7 +52,7 @@ def render_views(store_path: str, ply_path: str, config: dict, progress: bool) -
     cfg = GaussianReconConfig(**config)
     views, K = gaussian_mesh_inputs(gaussians, cfg, progress)
     RunStore.open(store_path).write_views(views, K)
-    return {"views": len(views)}
+    return {"views": len(views), "peak_rss_mb": _peak_rss_mb()}
 
 
 def fuse_views(store_path: str, mesh_path: str, tsdf: dict) -> dict:
@@ -57,7 +63,7 @@ def fuse_views(store_path: str, mesh_path: str, tsdf: dict) -> dict:
     views, K = stored
     mesh = fuse_tsdf(views, K, TsdfConfig(**tsdf))
     mesh.export(mesh_path)
-    return {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))}
+    return {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces)), "peak_rss_mb": _peak_rss_mb()}
 
 
 def fuse_keyframes(store_path: str, mesh_path: str, tsdf: dict) -> dict:
@@ -94,3 +100,40 @@ def reconstruct(store_path: Path, out_dir: Path, recon: dict, ray_cfg, progress:
         seconds[name + "_s"] = time.perf_counter() - mark
         log.info("%s: %s (%.1f s)", name, ", ".join(f"{k} {v}" for k, v in info.items()), seconds[name + "_s"])
     return seconds
+
+
+def write_report(store_path: str, out_dir: str, gt_poses: list | None) -> dict:
+    """``report.png`` (3DGS and mesh from six orthogonal views) and ``trajectory.png`` in the run folder.
+
+    The 3DGS row shows ``gaussians.ply`` when the 3DGS route ran, else the keyframes' initial Gaussians
+    (labelled "3DGS init": no fitting was done on the keyframe-TSDF route).
+    """
+    import numpy as np
+    import trimesh
+
+    from gtr.metrics.pose import align_first_frame
+    from gtr.splat.gaussians import Gaussians, init_from_rgbd
+    from gtr.viz.report import (render_gaussian_views, render_mesh_views, six_view_sheet, trajectory_plot,
+                                write_png)
+
+    out = Path(out_dir)
+    store = RunStore.open(store_path, mode="r")
+    ply = out / "gaussians.ply"
+    if ply.is_file():
+        gaussians, label = read_gaussians_ply(ply), "3DGS"
+    else:
+        parts = [init_from_rgbd(rgb, depth, mask, store.K, pose, stride_px=2) for rgb, depth, mask, pose in
+                 _keyframes(store) if mask.any()]
+        gaussians, label = Gaussians.concat(parts), "3DGS init"
+    mesh = trimesh.load(out / "mesh.ply", force="mesh")
+    centre = mesh.bounds.mean(axis=0) if len(mesh.vertices) else gaussians.means.mean(0).numpy()
+    radius = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]) / 2) if len(mesh.vertices) else 0.1
+    rows = {label: render_gaussian_views(gaussians, centre, radius)}
+    if len(mesh.faces):
+        rows["mesh"] = render_mesh_views(mesh, centre, radius)
+    write_png(out / "report.png", six_view_sheet(rows))
+    poses = store.poses()
+    gt = np.asarray(gt_poses) if gt_poses is not None else None
+    estimated = align_first_frame(poses, gt) if gt is not None else poses
+    write_png(out / "trajectory.png", trajectory_plot(estimated, gt))
+    return {"report": str(out / "report.png"), "trajectory": str(out / "trajectory.png")}

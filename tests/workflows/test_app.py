@@ -56,6 +56,30 @@ def test_demo_run_tracks_through_ray_and_resumes(tmp_path):
     assert "tracked 0 frames" in log
 
 
+def test_gaussian_route_resumes_without_redoing_finished_stages(tmp_path):
+    out = tmp_path / "run"
+    small = ["recon=gs_tsdf", "recon.gaussians.fit_iterations=20", "recon.gaussians.subdivisions=1",
+             "recon.gaussians.view_px=96", "recon.voxel_m=0.003"]
+    first = run_gtr("demo", f"output={out}", *SHORT, *small, cwd=tmp_path)
+    log = first.stderr + first.stdout
+    assert "gs_fit:" in log and "gs_views: views 42" in log
+    for name in ("mesh.ply", "gaussians.ply", "report.png", "trajectory.png", "metrics.json", "timings.json"):
+        assert (out / name).is_file(), name
+    fitted = (out / "gaussians.ply").stat().st_mtime_ns
+    # A run killed while fusing: the mesh and its stage marker are missing, the earlier stages are done.
+    store = RunStore.open(out / "run.zarr")
+    stages = dict(store.group.attrs["stages"])
+    stages.pop("recon")
+    store.group.attrs["stages"] = stages
+    (out / "mesh.ply").unlink()
+    again = run_gtr("demo", f"output={out}", *SHORT, *small, cwd=tmp_path)
+    log = again.stderr + again.stdout
+    assert "gs_fit:" not in log and "gs_views:" not in log and "recon: vertices" in log
+    assert (out / "gaussians.ply").stat().st_mtime_ns == fitted and (out / "mesh.ply").is_file()
+    timings = json.loads((out / "timings.json").read_text())["stages_s"]
+    assert "recon_s" in timings and "report_s" in timings
+
+
 def test_multirun_sweep(tmp_path):
     run_gtr("-m", "input=demo", "synth.object=can,dino", *TINY, f"hydra.sweep.dir={tmp_path / 'sweep'}",
             cwd=tmp_path)

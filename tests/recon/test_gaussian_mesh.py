@@ -1,0 +1,71 @@
+"""The 3DGS shape route: icosphere views, a mesh from the fitted Gaussians, the visual report."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import trimesh
+
+from gtr.io.sequence import open_sequence
+from gtr.metrics.shape import evaluate_shape
+from gtr.recon.gaussian_mesh import GaussianReconConfig, fit_keyframe_gaussians, gaussian_mesh, icosphere_views
+from gtr.recon.tsdf import TsdfConfig
+from gtr.synth.generate import SynthSpec, generate_sequence
+from gtr.synth.trajectory import TurntableTrajectory
+from gtr.viz.report import render_gaussian_views, render_mesh_views, six_view_sheet, trajectory_plot, write_png
+
+
+def test_icosphere_has_162_views_all_looking_at_the_centre():
+    centre = np.array([0.01, -0.02, 0.03])
+    config = GaussianReconConfig()
+    K, poses = icosphere_views(centre, 0.1, config)
+    assert poses.shape == (162, 4, 4)
+    centre_cam = poses[:, :3, :3] @ centre + poses[:, :3, 3]
+    pixels = centre_cam[:, :2] / centre_cam[:, 2:] * K[0, 0] + K[0, 2]
+    np.testing.assert_allclose(pixels, (config.view_px - 1) / 2, atol=1e-6)
+    distances = np.linalg.norm(centre_cam, axis=1)
+    np.testing.assert_allclose(distances, distances[0])
+    assert distances[0] * np.sin(np.deg2rad(config.fov_deg / 2)) > 0.1   # the 10 cm sphere fits the view
+    np.testing.assert_allclose(np.linalg.det(poses[:, :3, :3]), 1.0, atol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def turned_box(tmp_path_factory):
+    spec = SynthSpec(object="box", frames=24, width=320, height=240,
+                     trajectory=TurntableTrajectory(turn_deg=360.0, tilt_deg=90.0))
+    return open_sequence(generate_sequence(spec, tmp_path_factory.mktemp("rec") / "box", progress=False))
+
+
+@pytest.fixture(scope="module")
+def fitted(turned_box):
+    seq = turned_box
+    frames = [(seq.rgb(i), seq.depth_m(i), seq.mask(i), seq.gt_poses()[i]) for i in range(0, len(seq), 2)]
+    config = GaussianReconConfig(stride_px=3, fit_iterations=120, fit_downscale=1, subdivisions=1, view_px=160)
+    return fit_keyframe_gaussians(frames, seq.K, config), config
+
+
+def test_mesh_from_the_fitted_gaussians_matches_the_object(turned_box, fitted):
+    gaussians, config = fitted
+    mesh = gaussian_mesh(gaussians, TsdfConfig(voxel_m=0.003), config)
+    metrics = evaluate_shape(mesh, trimesh.load(turned_box.gt_mesh_path, force="mesh"), samples=20000)
+    assert metrics.chamfer_mm < 2.0 and metrics.f_score > 0.9, metrics
+    assert mesh.visual.kind == "vertex"
+
+
+def test_report_sheet_and_trajectory_are_not_blank(turned_box, fitted, tmp_path):
+    gaussians, config = fitted
+    mesh = gaussian_mesh(gaussians, TsdfConfig(voxel_m=0.003), config)
+    centre, radius = mesh.bounds.mean(0), float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]) / 2)
+    sheet = six_view_sheet({"3DGS": render_gaussian_views(gaussians, centre, radius, 96),
+                            "mesh": render_mesh_views(mesh, centre, radius, 96)})
+    path = write_png(tmp_path / "report.png", sheet)
+    image = cv2.imread(str(path))
+    assert image.shape == (2 * 96, 6 * 96, 3)
+    for row in (image[:96], image[96:]):
+        for col in range(6):
+            tile = row[:, col * 96:(col + 1) * 96]
+            drawn = (tile < 240).any(axis=2).mean()
+            assert 0.05 < drawn < 0.9 and tile.std() > 20   # every view shows the object
+    plot = trajectory_plot(turned_box.gt_poses(), turned_box.gt_poses())
+    assert plot.shape[0] > 200 and (plot < 200).any(axis=2).mean() > 0.01
