@@ -97,8 +97,9 @@ def reconstruct(store_path: Path, out_dir: Path, recon: dict, ray_cfg, progress:
         mark = time.perf_counter()
         info = ray.get(ray.remote(**options)(task).remote(*args))
         RunStore.open(store_path).mark_stage_done(name, info)
-        seconds[name + "_s"] = time.perf_counter() - mark
-        log.info("%s: %s (%.1f s)", name, ", ".join(f"{k} {v}" for k, v in info.items()), seconds[name + "_s"])
+        key = "fuse_s" if name == "recon" else name + "_s"   # recon_s is the whole reconstruction's time
+        seconds[key] = time.perf_counter() - mark
+        log.info("%s: %s (%.1f s)", name, ", ".join(f"{k} {v}" for k, v in info.items()), seconds[key])
     return seconds
 
 
