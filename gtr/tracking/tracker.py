@@ -254,6 +254,9 @@ class OnlineTracker:
         """
         self.keyframes, self.model, self.history = [], ObjectModel(self.config.voxel_m), []
         self.splats = KeyframeSplats(self.K, self.config.splat)
+        # The loop search starts afresh (its state is not stored): see the README's known limits.
+        self.loop = LoopDetector(self.config.pgo, self.config.keyframe_rotation_deg)
+        self._pending_loop = None
         for index, rgb, depth_m, mask, pose in keyframes:
             self._add_keyframe(index, self._prepare(rgb, depth_m, mask, 0), np.asarray(pose, np.float64))
         self.history = [np.asarray(p, np.float64) for p in recent_poses[-self.config.velocity_window:]]
