@@ -49,6 +49,8 @@ def test_demo_run_tracks_through_ray_and_resumes(tmp_path):
     assert metrics["precision"] > 0.95 and np.isfinite(metrics["CD_mm"]), metrics
     timings = json.loads((out / "timings.json").read_text())
     assert {"input_s", "validate_s", "ingest_s", "track_s", "recon_s", "total_s"} <= set(timings["stages_s"])
+    assert {"gs_fit_s", "gs_views_s", "fuse_s"} <= set(timings["stages_s"])       # the default 3DGS route
+    assert (out / "gaussians.ply").is_file() and (out / "report.png").is_file()
     assert {"features", "match", "solve", "total"} <= set(timings["tracker_median_ms"])
     again = run_gtr("demo", f"output={out}", *SHORT, cwd=tmp_path)
     log = again.stderr + again.stdout
@@ -81,12 +83,15 @@ def test_gaussian_route_resumes_without_redoing_finished_stages(tmp_path):
 
 
 def test_multirun_sweep(tmp_path):
-    run_gtr("-m", "input=demo", "synth.object=can,dino", *TINY, f"hydra.sweep.dir={tmp_path / 'sweep'}",
-            cwd=tmp_path)
+    # The sweep also covers the cheaper mesh route (the default is the 3DGS route).
+    run_gtr("-m", "input=demo", "synth.object=can,dino", "recon=keyframe_tsdf", *TINY,
+            f"hydra.sweep.dir={tmp_path / 'sweep'}", cwd=tmp_path)
     for job, name in ((0, "can"), (1, "dino")):
         info = json.loads((tmp_path / "sweep" / str(job) / "input" / "synth.json").read_text())
         assert info["spec"]["object"] == name
         assert RunStore.open(tmp_path / "sweep" / str(job) / "run.zarr", mode="r").status().complete("ingest")
+        assert (tmp_path / "sweep" / str(job) / "mesh.ply").is_file()
+        assert not (tmp_path / "sweep" / str(job) / "gaussians.ply").exists()
 
 
 def test_ingest_resumes_a_partial_store(small_sequence, tmp_path):
