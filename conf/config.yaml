@@ -3,7 +3,7 @@ defaults:
   - tracker: auto
   - refine: icp
   - pgo: "off"
-  - recon: gs_tsdf
+  - recon: keyframe_tsdf
   - ray: local
   - synth: demo
   - _self_

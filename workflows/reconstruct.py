@@ -47,11 +47,14 @@ def fit_gaussians(store_path: str, ply_path: str, config: dict, progress: bool) 
 
 
 def render_views(store_path: str, ply_path: str, config: dict, progress: bool) -> dict:
-    """Render RGB-D from the icosphere's vertices around the fitted model into the store."""
+    """Render RGB-D from the icosphere's vertices around the fitted model into the store (the views
+    within ``max_view_gap_deg`` of an observed direction)."""
     gaussians = read_gaussians_ply(ply_path)
     cfg = GaussianReconConfig(**config)
-    views, K = gaussian_mesh_inputs(gaussians, cfg, progress)
-    RunStore.open(store_path).write_views(views, K)
+    store = RunStore.open(store_path)
+    keyframe_poses = store.poses()[store.keyframes()]
+    views, K = gaussian_mesh_inputs(gaussians, cfg, progress, keyframe_poses)
+    store.write_views(views, K)
     return {"views": len(views), "peak_rss_mb": _peak_rss_mb()}
 
 

@@ -15,4 +15,5 @@ gaussians:
   fov_deg: 40.0
   margin: 1.15
   min_alpha: 0.5         # rendered pixels with less coverage are not fused
+  max_view_gap_deg: 60.0 # skip views farther than this from every keyframe direction (partial scans)
   render: ${render}

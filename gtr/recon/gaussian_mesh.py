@@ -30,6 +30,7 @@ class GaussianReconConfig:
     fov_deg: float = 40.0
     margin: float = 1.15             # radius margin so the object fits in every view
     min_alpha: float = 0.5           # rendered pixels with less coverage are not fused
+    max_view_gap_deg: float = 60.0   # views farther than this from every keyframe's direction are skipped
     render: str = "torch"
 
 
@@ -107,16 +108,37 @@ def object_bounds(gaussians: Gaussians) -> tuple[np.ndarray, float]:
     return centre, float(np.linalg.norm(high - low) / 2)
 
 
-def gaussian_mesh_inputs(gaussians: Gaussians, config: GaussianReconConfig, progress: bool = False
+def observed_views(poses: np.ndarray, centre: np.ndarray, keyframe_poses: np.ndarray | None,
+                   max_gap_deg: float) -> np.ndarray:
+    """[V] bool: virtual views within ``max_gap_deg`` of some keyframe's viewing direction (object frame).
+
+    A partial scan has no Gaussians on its unseen side; rendering it from there shows the back of the
+    seen surface, which the TSDF would fuse as a second, wrong surface. Full scans keep all views.
+    """
+    if keyframe_poses is None or len(keyframe_poses) == 0:
+        return np.ones(len(poses), bool)
+
+    def directions(object_in_cam: np.ndarray) -> np.ndarray:
+        eyes = np.stack([np.linalg.inv(p)[:3, 3] for p in object_in_cam]) - centre
+        return eyes / np.linalg.norm(eyes, axis=1, keepdims=True)
+
+    cosines = directions(poses) @ directions(np.asarray(keyframe_poses)).T
+    return cosines.max(axis=1) >= np.cos(np.deg2rad(max_gap_deg))
+
+
+def gaussian_mesh_inputs(gaussians: Gaussians, config: GaussianReconConfig, progress: bool = False,
+                         keyframe_poses: np.ndarray | None = None
                          ) -> tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], np.ndarray]:
-    """(views, K): the icosphere renders of a fitted model, framed on its opaque Gaussians."""
+    """(views, K): the icosphere renders of a fitted model, framed on its opaque Gaussians (only the
+    views near an observed direction when ``keyframe_poses`` are given)."""
     centre, radius = object_bounds(gaussians)
     K, poses = icosphere_views(centre, radius, config)
+    poses = poses[observed_views(poses, centre, keyframe_poses, config.max_view_gap_deg)]
     return render_views(gaussians, K, poses, config, progress), K
 
 
 def gaussian_mesh(gaussians: Gaussians, tsdf: TsdfConfig, config: GaussianReconConfig,
-                  progress: bool = False) -> trimesh.Trimesh:
+                  progress: bool = False, keyframe_poses: np.ndarray | None = None) -> trimesh.Trimesh:
     """Render the icosphere views of a fitted model and TSDF-fuse them (largest component kept)."""
-    views, K = gaussian_mesh_inputs(gaussians, config, progress)
+    views, K = gaussian_mesh_inputs(gaussians, config, progress, keyframe_poses)
     return fuse_tsdf(views, K, tsdf)

@@ -49,8 +49,7 @@ def test_demo_run_tracks_through_ray_and_resumes(tmp_path):
     assert metrics["precision"] > 0.95 and np.isfinite(metrics["CD_mm"]), metrics
     timings = json.loads((out / "timings.json").read_text())
     assert {"input_s", "validate_s", "ingest_s", "track_s", "recon_s", "total_s"} <= set(timings["stages_s"])
-    assert {"gs_fit_s", "gs_views_s", "fuse_s"} <= set(timings["stages_s"])       # the default 3DGS route
-    assert (out / "gaussians.ply").is_file() and (out / "report.png").is_file()
+    assert (out / "report.png").is_file() and (out / "trajectory.png").is_file()
     assert {"features", "match", "solve", "total"} <= set(timings["tracker_median_ms"])
     again = run_gtr("demo", f"output={out}", *SHORT, cwd=tmp_path)
     log = again.stderr + again.stdout
@@ -64,7 +63,7 @@ def test_gaussian_route_resumes_without_redoing_finished_stages(tmp_path):
              "recon.gaussians.view_px=96", "recon.voxel_m=0.003"]
     first = run_gtr("demo", f"output={out}", *SHORT, *small, cwd=tmp_path)
     log = first.stderr + first.stdout
-    assert "gs_fit:" in log and "gs_views: views 42" in log
+    assert "gs_fit:" in log and "gs_views: views " in log
     for name in ("mesh.ply", "gaussians.ply", "report.png", "trajectory.png", "metrics.json", "timings.json"):
         assert (out / name).is_file(), name
     fitted = (out / "gaussians.ply").stat().st_mtime_ns
@@ -83,7 +82,7 @@ def test_gaussian_route_resumes_without_redoing_finished_stages(tmp_path):
 
 
 def test_multirun_sweep(tmp_path):
-    # The sweep also covers the cheaper mesh route (the default is the 3DGS route).
+    # The sweep names the default mesh route explicitly (the 3DGS route has its own test above).
     run_gtr("-m", "input=demo", "synth.object=can,dino", "recon=keyframe_tsdf", *TINY,
             f"hydra.sweep.dir={tmp_path / 'sweep'}", cwd=tmp_path)
     for job, name in ((0, "can"), (1, "dino")):
