@@ -92,3 +92,20 @@ def canonical_first_pose(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray) -
     if len(points) == 0:
         raise ValueError("first-frame mask has no pixel with valid depth")
     return make_pose(np.eye(3), points.mean(axis=0))
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, down_hint: np.ndarray = np.array([0.0, 1.0, 0.0])) -> np.ndarray:
+    """Object-in-camera 4x4 of an OpenCV camera at ``eye`` (object frame, metres) looking at ``target``,
+    its image y axis as close to ``down_hint`` as the viewing direction allows."""
+    forward = np.asarray(target, np.float64) - np.asarray(eye, np.float64)
+    forward /= np.linalg.norm(forward)
+    hint = np.asarray(down_hint, np.float64)
+    if abs(float(forward @ hint)) > 0.99 * np.linalg.norm(hint):  # looking along the hint: pick another
+        hint = np.array([0.0, 0.0, 1.0]) if abs(forward[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    right = np.cross(hint, forward)
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    cam_to_obj = np.eye(4)
+    cam_to_obj[:3, :3] = np.stack([right, down, forward], axis=1)
+    cam_to_obj[:3, 3] = eye
+    return invert_pose(cam_to_obj)

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 import trimesh
 
+from gtr.geometry import look_at
 from gtr.recon.tsdf import TsdfConfig, fuse_tsdf
 from gtr.splat.fit import FitConfig, View, fit_gaussians
 from gtr.splat.gaussians import Gaussians, init_from_rgbd
@@ -47,18 +48,7 @@ def icosphere_views(centre: np.ndarray, object_radius_m: float, config: Gaussian
     distance = config.margin * object_radius_m / np.sin(half)
     f = (config.view_px / 2) / np.tan(half)
     K = np.array([[f, 0.0, (config.view_px - 1) / 2], [0.0, f, (config.view_px - 1) / 2], [0.0, 0.0, 1.0]])
-    poses = []
-    for d in directions:
-        eye = centre + distance * d
-        forward = (centre - eye) / distance                                  # camera +z
-        up = np.array([0.0, 0.0, 1.0]) if abs(forward[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        right = np.cross(forward, up)
-        right /= np.linalg.norm(right)
-        down = np.cross(forward, right)
-        cam_to_obj = np.eye(4)
-        cam_to_obj[:3, :3] = np.stack([right, down, forward], axis=1)
-        cam_to_obj[:3, 3] = eye
-        poses.append(np.linalg.inv(cam_to_obj))
+    poses = [look_at(centre + distance * d, centre, np.array([0.0, 0.0, -1.0])) for d in directions]
     return K, np.stack(poses)
 
 

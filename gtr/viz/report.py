@@ -15,7 +15,7 @@ import open3d as o3d
 import torch
 import trimesh
 
-from gtr.geometry import geodesic_deg
+from gtr.geometry import geodesic_deg, look_at
 from gtr.splat.gaussians import Gaussians
 from gtr.splat.rasterize import Crop, rasterize
 
@@ -23,26 +23,12 @@ SIX_VIEWS = {"left": (-1, 0, 0), "front": (0, 0, -1), "right": (1, 0, 0), "back"
              "top": (0, -1, 0), "bottom": (0, 1, 0)}
 
 
-def look_at(centre: np.ndarray, direction: np.ndarray, distance: float) -> np.ndarray:
-    """Object-in-camera pose of a camera at ``centre + distance · direction`` looking at ``centre``."""
-    eye = centre + distance * np.asarray(direction, np.float64)
-    forward = (centre - eye) / np.linalg.norm(centre - eye)
-    up = np.array([0.0, -1.0, 0.0]) if abs(forward[1]) < 0.9 else np.array([0.0, 0.0, -1.0])
-    right = np.cross(up, forward)
-    right /= np.linalg.norm(right)
-    down = np.cross(forward, right)
-    cam_to_obj = np.eye(4)
-    cam_to_obj[:3, :3] = np.stack([right, down, forward], axis=1)
-    cam_to_obj[:3, 3] = eye
-    return np.linalg.inv(cam_to_obj)
-
-
 def _camera(centre: np.ndarray, radius: float, size: int, fov_deg: float = 35.0):
     half = np.deg2rad(fov_deg) / 2
     distance = 1.2 * radius / np.sin(half)
     f = (size / 2) / np.tan(half)
     K = np.array([[f, 0, (size - 1) / 2], [0, f, (size - 1) / 2], [0, 0, 1.0]])
-    return K, {name: look_at(centre, np.array(d, float), distance) for name, d in SIX_VIEWS.items()}
+    return K, {name: look_at(centre + distance * np.array(d, float), centre) for name, d in SIX_VIEWS.items()}
 
 
 def render_gaussian_views(gaussians: Gaussians, centre: np.ndarray, radius: float, size: int = 256
