@@ -71,8 +71,8 @@ def fuse_views(store_path: str, mesh_path: str, tsdf: dict) -> dict:
 
 def fuse_keyframes(store_path: str, mesh_path: str, tsdf: dict) -> dict:
     """TSDF-fuse the masked keyframes with their poses -> ``mesh.ply`` (the cheaper route)."""
-    mesh = fuse_tsdf(_keyframes(RunStore.open(store_path, mode="r")), RunStore.open(store_path, mode="r").K,
-                     TsdfConfig(**tsdf))
+    store = RunStore.open(store_path, mode="r")
+    mesh = fuse_tsdf(_keyframes(store), store.K, TsdfConfig(**tsdf))
     mesh.export(mesh_path)
     return {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))}
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
 from gtr.geometry import geodesic_deg
 from gtr.splat.fit import FitConfig, View, fit_gaussians
@@ -88,17 +87,13 @@ class KeyframeSplats:
         order = sorted(self.entries, key=lambda e: geodesic_deg(e.ob_in_cam[:3, :3], ob_in_cam[:3, :3]))
         return Gaussians.concat([e.gaussians for e in order[: self.config.neighbours]])
 
-    def all_gaussians(self) -> Gaussians:
-        return Gaussians.concat([e.gaussians for e in self.entries]) if self.entries else Gaussians.empty()
-
     def refine(self, rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray, ob_in_cam: np.ndarray
                ) -> tuple[np.ndarray, PoseRefinement | None, bool]:
         """(pose, refinement, accepted) of a new keyframe starting from ``ob_in_cam`` (its ICP estimate)."""
         model = self.model_near(ob_in_cam)
         if model is None or not np.asarray(mask, bool).any():
             return ob_in_cam, None, False
-        with torch.no_grad():
-            view = View.from_numpy(rgb, depth_m, mask, self.K, ob_in_cam)
+        view = View.from_numpy(rgb, depth_m, mask, self.K, ob_in_cam)
         result = refine_pose(model, view, ob_in_cam, self.config.pose)
         if result.pixels == 0 or not np.isfinite(result.loss) or result.loss >= result.initial_loss:
             return ob_in_cam, result, False
