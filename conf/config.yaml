@@ -3,7 +3,7 @@ defaults:
   - tracker: auto
   - refine: icp
   - pgo: "off"
-  - recon: keyframe_tsdf
+  - recon: gs_tsdf
   - ray: local
   - synth: demo
   - _self_

@@ -48,12 +48,11 @@ def fit_gaussians(store_path: str, ply_path: str, config: dict, progress: bool) 
 
 def render_views(store_path: str, ply_path: str, config: dict, progress: bool) -> dict:
     """Render RGB-D from the icosphere's vertices around the fitted model into the store (the views
-    within ``max_view_gap_deg`` of an observed direction)."""
+    within ``max_view_gap_deg`` of an observed direction; each Gaussian from its front only)."""
     gaussians = read_gaussians_ply(ply_path)
     cfg = GaussianReconConfig(**config)
     store = RunStore.open(store_path)
-    keyframe_poses = store.poses()[store.keyframes()]
-    views, K = gaussian_mesh_inputs(gaussians, cfg, progress, keyframe_poses)
+    views, K = gaussian_mesh_inputs(gaussians, cfg, progress, _keyframes(store), store.K)
     store.write_views(views, K)
     return {"views": len(views), "peak_rss_mb": _peak_rss_mb()}
 

@@ -8,6 +8,7 @@ depth_max_m: 3.0
 trunc_voxels: 6.0
 gaussians:
   stride_px: 4           # one Gaussian per stride² masked pixels of every keyframe
+  depth_median_px: 5     # keyframe depth median-filtered (0, 3 or 5 px) before initialising and fitting
   fit_iterations: 400    # Adam steps over all keyframes (one view per step)
   fit_downscale: 2       # keyframes fitted at half resolution
   subdivisions: 2        # icosphere subdivision: 162 views
@@ -15,5 +16,8 @@ gaussians:
   fov_deg: 40.0
   margin: 1.15
   min_alpha: 0.5         # rendered pixels with less coverage are not fused
-  max_view_gap_deg: 60.0 # skip views farther than this from every keyframe direction (partial scans)
+  max_view_gap_deg: 30.0 # skip views farther than this from every keyframe direction (partial scans)
+  one_sided: true        # draw each Gaussian only from the side its keyframes saw (normals from keyframe depth)
+  visible_tol_m: 0.01    # a keyframe sees a Gaussian when its depth there agrees this well
+  facing_cos: 0.2        # one-sided: drawn where cos(normal, direction to the view) exceeds this
   render: ${render}

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import torch
 import trimesh
@@ -24,6 +25,7 @@ from gtr.splat.render import render
 @dataclass
 class GaussianReconConfig:
     stride_px: int = 4               # one Gaussian per stride² masked pixels of every keyframe
+    depth_median_px: int = 5         # keyframe depth is median-filtered (3 or 5 px; 0 = off) before use
     fit_iterations: int = 400        # Adam steps over all keyframes (one view per step)
     fit_downscale: int = 2           # keyframes fitted at 1/downscale resolution
     subdivisions: int = 2            # icosphere subdivision: 2 -> 162 views
@@ -31,7 +33,10 @@ class GaussianReconConfig:
     fov_deg: float = 40.0
     margin: float = 1.15             # radius margin so the object fits in every view
     min_alpha: float = 0.5           # rendered pixels with less coverage are not fused
-    max_view_gap_deg: float = 60.0   # views farther than this from every keyframe's direction are skipped
+    max_view_gap_deg: float = 30.0   # views farther than this from every keyframe's direction are skipped
+    one_sided: bool = True           # render each Gaussian only from the side its keyframes saw it from
+    visible_tol_m: float = 0.01      # a keyframe sees a Gaussian when its depth there agrees this well
+    facing_cos: float = 0.2          # one-sided: drawn where cos(normal, direction to the camera) exceeds this
     render: str = "torch"
 
 
@@ -52,9 +57,33 @@ def icosphere_views(centre: np.ndarray, object_radius_m: float, config: Gaussian
     return K, np.stack(poses)
 
 
-def fit_keyframe_gaussians(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], K: np.ndarray,
-                           config: GaussianReconConfig, progress: bool = False) -> Gaussians:
-    """Initialise Gaussians from every keyframe ``(rgb, depth_m, mask, ob_in_cam)`` and fit them jointly."""
+Keyframe = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]   # (rgb uint8, depth_m, mask, ob_in_cam)
+
+
+def smoothed_depth(frames: list[Keyframe], median_px: int) -> list[Keyframe]:
+    """The keyframes with their depth median-filtered over ``median_px`` pixels (0 or 1: unchanged).
+
+    Noisy depth scatters the initial Gaussians along the rays, and the front-most of the scattered
+    layer then dominates every render: the fused surface sits outside the true one by about the noise.
+    A median keeps depth edges (holes stay holes: a pixel that was invalid stays invalid).
+    """
+    if median_px <= 1:
+        return frames
+    if median_px not in (3, 5):
+        raise ValueError(f"depth_median_px must be 0, 3 or 5 (cv2.medianBlur on 16-bit depth). Got {median_px}")
+    out = []
+    for rgb, depth, mask, pose in frames:
+        depth_mm = np.round(np.clip(depth, 0.0, 65.0) * 1000.0).astype(np.uint16)
+        filtered = cv2.medianBlur(depth_mm, median_px).astype(np.float32) / 1000.0
+        out.append((rgb, np.where(depth > 0, filtered, 0.0).astype(np.float32), mask, pose))
+    return out
+
+
+def fit_keyframe_gaussians(frames: list[Keyframe], K: np.ndarray, config: GaussianReconConfig,
+                           progress: bool = False) -> Gaussians:
+    """Initialise Gaussians from every keyframe ``(rgb, depth_m, mask, ob_in_cam)`` and fit them jointly
+    (on the median-filtered depth)."""
+    frames = smoothed_depth(frames, config.depth_median_px)
     parts = [init_from_rgbd(rgb, depth, mask, K, pose, stride_px=config.stride_px)
              for rgb, depth, mask, pose in frames if mask.any()]
     if not parts:
@@ -68,10 +97,46 @@ def fit_keyframe_gaussians(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray
                          progress=progress).gaussians
 
 
+def outward_normals(gaussians: Gaussians, keyframes: list[Keyframe], K: np.ndarray, config: GaussianReconConfig
+                    ) -> np.ndarray:
+    """[N, 3] each Gaussian's outward unit surface normal (object frame); zero where no keyframe sees it.
+
+    A keyframe sees a Gaussian when its mean projects inside the mask and the depth there agrees within
+    ``visible_tol_m``; the normal is the mean over those keyframes of the depth map's normal at that
+    pixel (from depth differences, so it faces the camera that measured it). A plane fit over the
+    Gaussians' means is no substitute: after fitting they form a layer about as thick as their spacing.
+    """
+    from gtr.splat.gaussians import surface_normals
+
+    means = gaussians.means.detach().numpy().astype(np.float64)
+    total = np.zeros_like(means)
+    for _, depth, mask, ob_in_cam in keyframes:
+        cam = means @ ob_in_cam[:3, :3].T + ob_in_cam[:3, 3]
+        z = cam[:, 2]
+        front = z > 1e-6
+        u = np.round(cam[:, 0] / np.where(front, z, 1.0) * K[0, 0] + K[0, 2]).astype(np.int64)
+        v = np.round(cam[:, 1] / np.where(front, z, 1.0) * K[1, 1] + K[1, 2]).astype(np.int64)
+        inside = front & (u >= 0) & (v >= 0) & (u < depth.shape[1]) & (v < depth.shape[0])
+        ui, vi = np.where(inside, u, 0), np.where(inside, v, 0)
+        visible = np.flatnonzero(inside & mask[vi, ui] & (np.abs(depth[vi, ui] - z) < config.visible_tol_m))
+        if len(visible) == 0:
+            continue
+        normals_cam, _ = surface_normals(u[visible], v[visible], depth, K)
+        total[visible] += normals_cam @ ob_in_cam[:3, :3]     # camera -> object frame: R^T n
+    length = np.linalg.norm(total, axis=1, keepdims=True)
+    return total / np.maximum(length, 1e-12)
+
+
 def render_views(gaussians: Gaussians, K: np.ndarray, poses: np.ndarray, config: GaussianReconConfig,
-                 progress: bool = False) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
-    """RGB-D renders ``(rgb uint8, depth_m, mask, ob_in_cam)`` of every virtual view (depth = Σzαt / α)."""
+                 progress: bool = False, normals: np.ndarray | None = None
+                 ) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """RGB-D renders ``(rgb uint8, depth_m, mask, ob_in_cam)`` of every virtual view (depth = Σzαt / α).
+
+    With ``normals`` [N, 3] (object frame) a Gaussian is rendered only in views that face its front:
+    seen from behind, a partial scan's surface would otherwise be fused a second time as its back.
+    """
     out = []
+    means = gaussians.means.detach().numpy()
     K_t = torch.as_tensor(K, dtype=torch.float32)
     crop = Crop.full(config.view_px, config.view_px)
     iterator = poses
@@ -80,7 +145,13 @@ def render_views(gaussians: Gaussians, K: np.ndarray, poses: np.ndarray, config:
         iterator = tqdm(poses, desc="render views", unit="view", leave=False)
     with torch.no_grad():
         for pose in iterator:
-            image = render(gaussians, torch.as_tensor(pose, dtype=torch.float32), K_t, crop, config.render)
+            shown = gaussians
+            if normals is not None:
+                eye = np.linalg.inv(pose)[:3, 3]
+                towards = eye - means
+                cos = (towards * normals).sum(1) / np.linalg.norm(towards, axis=1)
+                shown = gaussians.subset(torch.as_tensor((cos > config.facing_cos) | ~normals.any(1)))
+            image = render(shown, torch.as_tensor(pose, dtype=torch.float32), K_t, crop, config.render)
             mask = (image.alpha >= config.min_alpha).numpy()
             rgb = np.clip(image.rgb.numpy() / np.maximum(image.alpha.numpy(), 1e-6)[..., None] * 255, 0, 255)
             depth = np.where(mask, image.expected_depth.numpy(), 0.0)
@@ -117,18 +188,30 @@ def observed_views(poses: np.ndarray, centre: np.ndarray, keyframe_poses: np.nda
 
 
 def gaussian_mesh_inputs(gaussians: Gaussians, config: GaussianReconConfig, progress: bool = False,
-                         keyframe_poses: np.ndarray | None = None
+                         keyframes: list[Keyframe] | None = None, keyframe_K: np.ndarray | None = None
                          ) -> tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], np.ndarray]:
-    """(views, K): the icosphere renders of a fitted model, framed on its opaque Gaussians (only the
-    views near an observed direction when ``keyframe_poses`` are given)."""
+    """(views, K): the icosphere renders of a fitted model, framed on its opaque Gaussians.
+
+    With the ``keyframes`` (and their intrinsics ``keyframe_K``) only views within ``max_view_gap_deg``
+    of an observed direction are rendered and, with ``config.one_sided``, each Gaussian only from its
+    front (a Gaussian no keyframe sees has no normal and is drawn from every side).
+    """
+    normals = None
+    keyframe_poses = None
+    if keyframes:
+        keyframe_poses = np.stack([frame[3] for frame in keyframes])
+        if config.one_sided:
+            normals = outward_normals(gaussians, smoothed_depth(keyframes, config.depth_median_px),
+                                      keyframe_K, config)
     centre, radius = object_bounds(gaussians)
     K, poses = icosphere_views(centre, radius, config)
     poses = poses[observed_views(poses, centre, keyframe_poses, config.max_view_gap_deg)]
-    return render_views(gaussians, K, poses, config, progress), K
+    return render_views(gaussians, K, poses, config, progress, normals), K
 
 
-def gaussian_mesh(gaussians: Gaussians, tsdf: TsdfConfig, config: GaussianReconConfig,
-                  progress: bool = False, keyframe_poses: np.ndarray | None = None) -> trimesh.Trimesh:
+def gaussian_mesh(gaussians: Gaussians, tsdf: TsdfConfig, config: GaussianReconConfig, progress: bool = False,
+                  keyframes: list[Keyframe] | None = None, keyframe_K: np.ndarray | None = None
+                  ) -> trimesh.Trimesh:
     """Render the icosphere views of a fitted model and TSDF-fuse them (largest component kept)."""
-    views, K = gaussian_mesh_inputs(gaussians, config, progress, keyframe_poses)
+    views, K = gaussian_mesh_inputs(gaussians, config, progress, keyframes, keyframe_K)
     return fuse_tsdf(views, K, tsdf)

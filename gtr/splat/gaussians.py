@@ -139,7 +139,7 @@ def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
                         aw * bz + ax * by - ay * bx + az * bw], dim=-1)
 
 
-def _surface_normals(u: np.ndarray, v: np.ndarray, depth_m: np.ndarray, K: np.ndarray, step_px: int = 2
+def surface_normals(u: np.ndarray, v: np.ndarray, depth_m: np.ndarray, K: np.ndarray, step_px: int = 2
                      ) -> tuple[np.ndarray, np.ndarray]:
     """Camera-frame unit normals [N, 3] (facing the camera) from depth differences, and their |cos| to the ray."""
     from gtr.tracking.geometry3d import lift
@@ -190,7 +190,7 @@ def init_from_rgbd(rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray, K: np
     v, u = np.nonzero(valid)
     quats_cam = None
     if flatness != 1.0 or min_view_cosine > 0.0:
-        normals, cos = _surface_normals(u, v, depth_m, K)
+        normals, cos = surface_normals(u, v, depth_m, K)
         keep = cos >= min_view_cosine
         u, v, normals = u[keep], v[keep], normals[keep]
         quats_cam = _quats_z_to(normals)
