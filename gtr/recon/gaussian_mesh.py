@@ -174,7 +174,8 @@ def observed_views(poses: np.ndarray, centre: np.ndarray, keyframe_poses: np.nda
     """[V] bool: virtual views within ``max_gap_deg`` of some keyframe's viewing direction (object frame).
 
     A partial scan has no Gaussians on its unseen side; rendering it from there shows the back of the
-    seen surface, which the TSDF would fuse as a second, wrong surface. Full scans keep all views.
+    seen surface, which the TSDF would fuse as a second, wrong surface. A full turntable scan keeps
+    about 100 of the 162 icosphere views at 30° (the poles are never observed).
     """
     if keyframe_poses is None or len(keyframe_poses) == 0:
         return np.ones(len(poses), bool)
@@ -199,6 +200,8 @@ def gaussian_mesh_inputs(gaussians: Gaussians, config: GaussianReconConfig, prog
     normals = None
     keyframe_poses = None
     if keyframes:
+        if keyframe_K is None:
+            raise ValueError("gaussian_mesh_inputs: keyframes were given without their intrinsics keyframe_K")
         keyframe_poses = np.stack([frame[3] for frame in keyframes])
         if config.one_sided:
             normals = outward_normals(gaussians, smoothed_depth(keyframes, config.depth_median_px),
