@@ -14,7 +14,7 @@ import numpy as np
 import torch
 import trimesh
 
-from gtr.geometry import look_at
+from gtr.geometry import look_at, project, transform_points
 from gtr.recon.tsdf import TsdfConfig, fuse_tsdf
 from gtr.splat.fit import FitConfig, View, fit_gaussians
 from gtr.splat.gaussians import Gaussians, init_from_rgbd
@@ -111,11 +111,11 @@ def outward_normals(gaussians: Gaussians, keyframes: list[Keyframe], K: np.ndarr
     means = gaussians.means.detach().numpy().astype(np.float64)
     total = np.zeros_like(means)
     for _, depth, mask, ob_in_cam in keyframes:
-        cam = means @ ob_in_cam[:3, :3].T + ob_in_cam[:3, 3]
+        cam = transform_points(ob_in_cam, means)
         z = cam[:, 2]
         front = z > 1e-6
-        u = np.round(cam[:, 0] / np.where(front, z, 1.0) * K[0, 0] + K[0, 2]).astype(np.int64)
-        v = np.round(cam[:, 1] / np.where(front, z, 1.0) * K[1, 1] + K[1, 2]).astype(np.int64)
+        pixels = np.round(project(np.where(front[:, None], cam, 1.0), K)).astype(np.int64)
+        u, v = pixels[:, 0], pixels[:, 1]
         inside = front & (u >= 0) & (v >= 0) & (u < depth.shape[1]) & (v < depth.shape[0])
         ui, vi = np.where(inside, u, 0), np.where(inside, v, 0)
         visible = np.flatnonzero(inside & mask[vi, ui] & (np.abs(depth[vi, ui] - z) < config.visible_tol_m))
