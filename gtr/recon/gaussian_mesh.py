@@ -17,7 +17,7 @@ import trimesh
 from gtr.geometry import look_at, project, transform_points
 from gtr.recon.tsdf import TsdfConfig, fuse_tsdf
 from gtr.splat.fit import FitConfig, View, fit_gaussians
-from gtr.splat.gaussians import Gaussians, init_from_rgbd
+from gtr.splat.gaussians import Gaussians, init_from_rgbd, surface_normals
 from gtr.splat.rasterize import Crop
 from gtr.splat.render import render
 
@@ -106,8 +106,6 @@ def outward_normals(gaussians: Gaussians, keyframes: list[Keyframe], K: np.ndarr
     pixel (from depth differences, so it faces the camera that measured it). A plane fit over the
     Gaussians' means is no substitute: after fitting they form a layer about as thick as their spacing.
     """
-    from gtr.splat.gaussians import surface_normals
-
     means = gaussians.means.detach().numpy().astype(np.float64)
     total = np.zeros_like(means)
     for _, depth, mask, ob_in_cam in keyframes:
@@ -137,6 +135,7 @@ def render_views(gaussians: Gaussians, K: np.ndarray, poses: np.ndarray, config:
     """
     out = []
     means = gaussians.means.detach().numpy()
+    unseen = None if normals is None else ~normals.any(axis=1)   # no normal: drawn from every side
     K_t = torch.as_tensor(K, dtype=torch.float32)
     crop = Crop.full(config.view_px, config.view_px)
     iterator = poses
@@ -150,7 +149,7 @@ def render_views(gaussians: Gaussians, K: np.ndarray, poses: np.ndarray, config:
                 eye = np.linalg.inv(pose)[:3, 3]
                 towards = eye - means
                 cos = (towards * normals).sum(1) / np.linalg.norm(towards, axis=1)
-                shown = gaussians.subset(torch.as_tensor((cos > config.facing_cos) | ~normals.any(1)))
+                shown = gaussians.subset(torch.as_tensor((cos > config.facing_cos) | unseen))
             image = render(shown, torch.as_tensor(pose, dtype=torch.float32), K_t, crop, config.render)
             mask = (image.alpha >= config.min_alpha).numpy()
             rgb = np.clip(image.rgb.numpy() / np.maximum(image.alpha.numpy(), 1e-6)[..., None] * 255, 0, 255)

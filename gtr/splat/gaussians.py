@@ -140,7 +140,7 @@ def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def surface_normals(u: np.ndarray, v: np.ndarray, depth_m: np.ndarray, K: np.ndarray, step_px: int = 2
-                     ) -> tuple[np.ndarray, np.ndarray]:
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """Camera-frame unit normals [N, 3] (facing the camera) from depth differences, and their |cos| to the ray."""
     from gtr.tracking.geometry3d import lift
 
