@@ -13,6 +13,9 @@ refine_iterations: 5
 geometric_sigma_m: 0.001
 anchor_points: 5.0
 anchor_points_lost: 1000.0
+lost_anchor: unobservable        # lost frames hold the prediction only in the directions
+lost_observable_ratio: 0.05      # the geometry cannot see (eigenvalue share of JᵀJ below this), or in all
+coast_window: 25                 # unobservable: lost frames coast on the mean motion of this many poses
 splat:
   mode: auto                     # icp | auto (when geometric complexity < complexity_threshold) | gs
   complexity_threshold: 0.008    # mean local curvature λ1/(λ1+λ2+λ3) of the keyframe's depth

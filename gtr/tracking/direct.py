@@ -159,6 +159,55 @@ def anchor_terms(pose: np.ndarray, start: np.ndarray, anchors_obj: np.ndarray) -
     return residual, jac.reshape(-1, 6)
 
 
+def unobservable_anchor(pose: np.ndarray, geometric: GeometricTarget, weight_points: float, sigma_m: float,
+                        min_ratio: float = 0.05) -> np.ndarray:
+    """6x6 information matrix (left camera-frame tangent [ω, v]) that ties the pose to its start only
+    along the directions the point-to-plane geometry does not constrain (a cylinder's spin, a plane's
+    slide), as firmly as ``weight_points`` correspondences of noise ``sigma_m`` would.
+
+    Directions are judged in metres: rotation scaled by the points' RMS radius, about a centre. Below
+    ``min_ratio`` of the largest eigenvalue of JᵀJ a direction counts as unobserved. The centre is moved
+    onto the axis of the weakest rotation-like direction (a can's symmetry axis), so that a spin there is
+    a pure rotation in this metric and plain shifts, which the geometry sees, stay free.
+    """
+    _, jac = geometric_terms(pose, geometric)
+    points = geometric.points_cam
+    centroid = points.mean(axis=0)
+    radius = max(float(np.sqrt(((points - centroid) ** 2).sum(1).mean())), 1e-6)
+    information = jac.T @ jac
+
+    def blind_directions(centre: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        to_scaled = _centred_scaling(centre, radius)  # s = [r ω, v + ω × c]
+        from_scaled = np.linalg.inv(to_scaled)
+        values, vectors = np.linalg.eigh(from_scaled.T @ information @ from_scaled)
+        return to_scaled, vectors[:, values < min_ratio * values.max()]
+
+    to_scaled, blind = blind_directions(centroid)
+    if blind.shape[1]:
+        twists = np.linalg.solve(to_scaled, blind)                   # blind directions as [ω, v]
+        rotational = np.linalg.norm(blind[:3], axis=0)
+        k = int(np.argmax(rotational))
+        if rotational[k] > 0.5:
+            omega, v = twists[:3, k], twists[3:, k]
+            on_axis = np.cross(omega, v) / float(omega @ omega)       # v = c × ω for a rotation about c
+            unit = omega / np.linalg.norm(omega)
+            centre = on_axis + float((centroid - on_axis) @ unit) * unit
+            to_scaled, blind = blind_directions(centre)
+    return (weight_points / sigma_m ** 2) * to_scaled.T @ blind @ blind.T @ to_scaled
+
+
+def _centred_scaling(centre: np.ndarray, radius: float) -> np.ndarray:
+    """The 6x6 map [ω, v] → [r ω, v + ω × c] (rotation about ``centre``, in metres at ``radius``)."""
+    skew = np.array([[0.0, -centre[2], centre[1]], [centre[2], 0.0, -centre[0]], [-centre[1], centre[0], 0.0]])
+    return np.block([[radius * np.eye(3), np.zeros((3, 3))], [-skew, np.eye(3)]])
+
+
+def _tangent_from(start: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """[ω, v] with pose ≈ _exp([ω, v]) · start."""
+    delta = pose @ invert_pose(start)
+    return np.concatenate([Rotation.from_matrix(delta[:3, :3]).as_rotvec(), delta[:3, 3]])
+
+
 def _huber_weights(residual: np.ndarray, scale: float) -> np.ndarray:
     a = np.abs(residual) / max(scale, 1e-12)
     return np.where(a <= 1.345, 1.0, 1.345 / np.maximum(a, 1e-12))
@@ -167,7 +216,8 @@ def _huber_weights(residual: np.ndarray, scale: float) -> np.ndarray:
 def align(pose: np.ndarray, K: np.ndarray, photometric: PhotometricTarget | None, gray: np.ndarray | None,
           geometric: GeometricTarget | None, geometric_sigma_m: float,
           blur_levels: tuple[float, ...] = (4.0, 2.0, 0.8), iterations: int = 8,
-          anchors_obj: np.ndarray | None = None, anchor_points: float = 5.0) -> AlignResult:
+          anchors_obj: np.ndarray | None = None, anchor_points: float = 5.0,
+          blind_anchor: np.ndarray | None = None) -> AlignResult:
     """Refine ``pose`` (ob_in_cam of the current frame) by Levenberg–Marquardt on both residual kinds.
 
     ``gray`` is the current frame's locally normalised image (``photometric_image``); the target was
@@ -176,7 +226,8 @@ def align(pose: np.ndarray, K: np.ndarray, photometric: PhotometricTarget | None
     gets worse than its start. ``anchors_obj`` (object-frame points, e.g. the model's bounding-box
     corners) tie the pose weakly to its start — worth ``anchor_points`` geometric correspondences in
     all — so that a direction neither residual constrains (a can's spin with no print in view)
-    keeps its initial value instead of following the partial view's boundary.
+    keeps its initial value instead of following the partial view's boundary. ``blind_anchor`` (from
+    :func:`unobservable_anchor`) adds a firm tie along the directions the geometry cannot see.
     """
     pose = np.asarray(pose, np.float64).copy()
     start = pose.copy()
@@ -219,6 +270,11 @@ def align(pose: np.ndarray, K: np.ndarray, photometric: PhotometricTarget | None
                 H += w * J.T @ J
                 g += w * J.T @ r
                 cost += w * float(r @ r)
+            if blind_anchor is not None:
+                r = _tangent_from(start, p)
+                H += blind_anchor
+                g += blind_anchor @ r
+                cost += float(r @ blind_anchor @ r)
             return H, g, cost, rp, rg
 
         H, g, cost, photo_rmse, geo_rmse = system(pose)

@@ -33,7 +33,8 @@ from gtr.results import (FLAG_DENSE, FLAG_GS_REFINED, FLAG_GS_REJECTED, FLAG_ICP
 from gtr.tracking.features import (Keypoints, SiftDetector, appearance_complexity, corner_points, high_pass,
                                    informative_points,
                                    local_normalise, motion_information, structure_tensors, to_gray)
-from gtr.tracking.direct import GeometricTarget, PhotometricTarget, align, photometric_image, sample_target
+from gtr.tracking.direct import (GeometricTarget, PhotometricTarget, align, photometric_image, sample_target,
+                                 unobservable_anchor)
 from gtr.tracking.geometry3d import (ObjectModel, associate, frame_cloud, geometric_complexity, lift, propagate_mask,
                                      view_cosines)
 from gtr.tracking.matching import DenseMatcher, match_descriptors, track_points
@@ -82,6 +83,9 @@ class TrackerConfig:
     relocalise_candidates: int = 4
     min_keyframe_pixels: int = 200          # a frame with less masked depth never becomes a keyframe
     velocity_window: int = 5                # poses averaged by the constant-velocity prediction
+    lost_anchor: str = "unobservable"       # lost frames: hold the prediction in unobservable | all directions
+    lost_observable_ratio: float = 0.05     # ... unobservable: eigenvalue below this share of the largest
+    coast_window: int = 25                  # ... unobservable: poses whose mean motion lost frames coast on
     relocalise_max_deviation_deg: float = 15.0
     refine_all_frames: bool = True          # ICP on every frame (the paper refines keyframes only)
     static_track_px: float = 1.0            # a track that moved less than this since its keyframe is "static"
@@ -98,6 +102,8 @@ class TrackerConfig:
             self.splat = SplatRefineConfig(**self.splat)
         if self.mode not in MODES:
             raise ValueError(f"tracker mode must be one of {MODES}, got {self.mode!r}")
+        if self.lost_anchor not in ("all", "unobservable"):
+            raise ValueError(f"tracker lost_anchor must be all or unobservable, got {self.lost_anchor!r}")
         self.icp_distances_m = tuple(float(d) for d in self.icp_distances_m)
         self.photometric_blur_px = tuple(float(b) for b in self.photometric_blur_px)
 
@@ -153,6 +159,7 @@ class OnlineTracker:
         self.model = ObjectModel(self.config.voxel_m)
         self.splats = KeyframeSplats(self.K, self.config.splat)
         self.history: list[np.ndarray] = []
+        self._coasting: tuple[np.ndarray, np.ndarray] | None = None  # velocity kept while lost
         self.frames_seen = 0
         # Frame-to-frame chain of the last keyframe's query points.
         self.chain_image: np.ndarray | None = None
@@ -224,24 +231,44 @@ class OnlineTracker:
                 if self._close_loop(frame):
                     pose = self.keyframes[-1].ob_in_cam.copy()
                 frame.timings["loop"] = (time.perf_counter() - mark) * 1000
+        if frame.flags & FLAG_LOST and self.config.lost_anchor == "unobservable" and len(self.history) >= 2:
+            if self._coasting is None:  # the longer window of tracked frames sets the coasting velocity
+                self._coasting = self._velocity(self.config.coast_window)
+        else:
+            self._coasting = None
         self.history.append(pose)
-        self.history = self.history[-self.config.velocity_window:]
+        self.history = self.history[-self._history_length:]
         return self._result(frame, pose, is_keyframe, complexity, start)
+
+    @property
+    def _history_length(self) -> int:
+        return max(self.config.velocity_window, self.config.coast_window if self.config.lost_anchor == "unobservable"
+                   else 0)
 
     def predict(self) -> np.ndarray:
         """Constant-velocity prediction of the next pose: the mean per-frame motion over the last
-        ``velocity_window`` poses (one noisy pose would otherwise set the velocity)."""
+        ``velocity_window`` poses (one noisy pose would otherwise set the velocity). While frames are lost
+        with ``lost_anchor = unobservable``, the velocity of the last tracked window is kept: a lost
+        frame's pose is the prediction plus geometric corrections, and feeding those back would let
+        the directions the geometry cannot see (a can's spin) drift."""
         if len(self.history) < 2:
             return self.history[-1].copy()
-        steps = len(self.history) - 1
-        motion = self.history[-1] @ invert_pose(self.history[0])  # camera-frame motion over the window
-        rotvec = Rotation.from_matrix(motion[:3, :3]).as_rotvec() / steps
+        rotvec, displacement = self._coasting if self._coasting is not None else \
+            self._velocity(self.config.velocity_window)
         step = np.eye(4)
         step[:3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
         # The object centre's per-frame displacement, applied about the current centre.
-        centre_now, centre_then = self.history[-1][:3, 3], self.history[0][:3, 3]
-        step[:3, 3] = centre_now + (centre_now - centre_then) / steps - step[:3, :3] @ centre_now
+        centre_now = self.history[-1][:3, 3]
+        step[:3, 3] = centre_now + displacement - step[:3, :3] @ centre_now
         return step @ self.history[-1]
+
+    def _velocity(self, window: int) -> tuple[np.ndarray, np.ndarray]:
+        """(camera-frame rotation vector, object-centre displacement) per frame over the last ``window`` poses."""
+        poses = self.history[-window:]
+        steps = len(poses) - 1
+        motion = poses[-1] @ invert_pose(poses[0])  # camera-frame motion over the window
+        rotvec = Rotation.from_matrix(motion[:3, :3]).as_rotvec() / steps
+        return rotvec, (poses[-1][:3, 3] - poses[0][:3, 3]) / steps
 
     def restore(self, keyframes: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
                 recent_poses: list[np.ndarray]) -> None:
@@ -253,13 +280,14 @@ class OnlineTracker:
         Then ``step`` the frames after the last keyframe again to reach the exact state of the run.
         """
         self.keyframes, self.model, self.history = [], ObjectModel(self.config.voxel_m), []
+        self._coasting = None
         self.splats = KeyframeSplats(self.K, self.config.splat)
         # The loop search starts afresh (its state is not stored): see the README's known limits.
         self.loop = LoopDetector(self.config.pgo, self.config.keyframe_rotation_deg)
         self._pending_loop = None
         for index, rgb, depth_m, mask, pose in keyframes:
             self._add_keyframe(index, self._prepare(rgb, depth_m, mask, 0), np.asarray(pose, np.float64))
-        self.history = [np.asarray(p, np.float64) for p in recent_poses[-self.config.velocity_window:]]
+        self.history = [np.asarray(p, np.float64) for p in recent_poses[-self._history_length:]]
         self.frames_seen = keyframes[-1][0] + 1 if keyframes else 0
 
     # ----------------------------------------------------------------------------- stages
@@ -432,12 +460,18 @@ class OnlineTracker:
                 frame.flags |= FLAG_ICP_REJECTED
                 return pose
             geometric = GeometricTarget(points[frame_idx], model.points[model_idx], model.normals[model_idx])
-            # A lost frame's start is the motion prediction: hold it firmly where geometry is blind.
-            anchor = cfg.anchor_points_lost if frame.flags & FLAG_LOST else cfg.anchor_points
+            # A lost frame's start is the motion prediction: hold it firmly where geometry is blind
+            # (lost_anchor = unobservable), or in every direction (all).
+            lost = bool(frame.flags & FLAG_LOST)
+            anchor = cfg.anchor_points_lost if lost and cfg.lost_anchor == "all" else cfg.anchor_points
+            blind = unobservable_anchor(refined, geometric, cfg.anchor_points_lost, cfg.geometric_sigma_m,
+                                        cfg.lost_observable_ratio) \
+                if lost and cfg.lost_anchor == "unobservable" else None
             # Coarse-to-fine image levels in the first round; later rounds only polish at the finest.
             levels = cfg.photometric_blur_px if round_index == 0 else cfg.photometric_blur_px[-1:]
             result = align(refined, self.K, photometric, frame.photo_image, geometric, cfg.geometric_sigma_m,
-                           levels, cfg.refine_iterations, anchors_obj=corners, anchor_points=anchor)
+                           levels, cfg.refine_iterations, anchors_obj=corners, anchor_points=anchor,
+                           blind_anchor=blind)
             refined = result.ob_in_cam
         correction_deg = geodesic_deg(refined[:3, :3], pose[:3, :3])
         correction_m = np.linalg.norm(refined[:3, 3] - pose[:3, 3])
@@ -553,6 +587,7 @@ class OnlineTracker:
             self.model.add(frame_cloud(kf.depth_m, self.K, kf.mask, cfg.voxel_m), kf.ob_in_cam)
         old_current = self.corrections[current.index][0]
         self.history = [current.ob_in_cam @ invert_pose(old_current) @ p for p in self.history]
+        self._coasting = None  # camera-frame velocity of the old poses
         return True
 
     def _frame_complexity(self, frame: _Frame) -> float:

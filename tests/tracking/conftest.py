@@ -21,3 +21,11 @@ def box_sequence(tmp_path_factory):
 def bottle_sequence(tmp_path_factory):
     spec = SynthSpec(object="bottle", frames=16, width=320, height=240, trajectory=SLOW_TURN)
     return open_sequence(generate_sequence(spec, tmp_path_factory.mktemp("trk") / "bottle", progress=False))
+
+
+@pytest.fixture(scope="session")
+def can_turn_sequence(tmp_path_factory):
+    """A full turn of the can then a 60° tilt: its print leaves the view for about half the turn."""
+    spec = SynthSpec(object="can", frames=60, width=320, height=240,
+                     trajectory=TurntableTrajectory(turn_deg=360.0, tilt_deg=60.0))
+    return open_sequence(generate_sequence(spec, tmp_path_factory.mktemp("trk") / "can", progress=False))

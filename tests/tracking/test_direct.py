@@ -6,7 +6,7 @@ import numpy as np
 
 from gtr.geometry import geodesic_deg, make_pose, rotation_about, transform_points, invert_pose
 from gtr.tracking.direct import (GeometricTarget, _exp, align, anchor_terms, geometric_terms, photometric_image,
-                                 sample_target)
+                                 sample_target, unobservable_anchor)
 from gtr.tracking.features import to_gray
 from gtr.tracking.geometry3d import frame_cloud
 
@@ -49,3 +49,41 @@ def test_refinement_recovers_a_perturbation_on_a_bottle(bottle_sequence):
     # Without the image term nothing moves the spin back (only the anchor-free geometry).
     alone = align(start, seq.K, None, None, geometric, 0.001)
     assert np.linalg.norm(alone.ob_in_cam[:3, 3] - truth[:3, 3]) < 0.001
+
+
+def _bottle_geometry(seq, index):
+    cloud = frame_cloud(seq.depth_m(index), seq.K, seq.mask(index), 0.003)
+    points = np.asarray(cloud.points)
+    return GeometricTarget(points, transform_points(invert_pose(seq.gt_pose(index)), points),
+                           np.asarray(cloud.normals) @ seq.gt_pose(index)[:3, :3])
+
+
+def test_unobservable_anchor_ties_the_spin_of_a_bottle(bottle_sequence):
+    """Geometry alone does not see a bottle's spin: the anchor ties that direction in full, and at most
+    one more (the bottle's shoulders see its axial shift only weakly)."""
+    seq, cur = bottle_sequence, 5
+    truth = seq.gt_pose(cur)
+    weight = 1000.0 / 0.001 ** 2
+    anchor = unobservable_anchor(truth, _bottle_geometry(seq, cur), 1000.0, 0.001)
+    axis, centre = truth[:3, :3] @ [0.0, 0.0, 1.0], truth[:3, 3]   # the symmetry axis (object z), camera frame
+    points = _bottle_geometry(seq, cur).points_cam
+    radius = np.sqrt(((points - points.mean(0)) ** 2).sum(1).mean())
+    spin = np.concatenate([axis, np.cross(centre, axis)])          # left tangent [ω, v]: rotation about the axis
+    assert spin @ anchor @ spin > 0.9 * weight * radius ** 2
+    assert np.linalg.matrix_rank(anchor, tol=1e-6 * np.abs(anchor).max()) <= 2
+
+
+def test_lost_frame_refinement_fixes_the_tilt_and_keeps_the_predicted_spin(bottle_sequence):
+    seq, cur = bottle_sequence, 5
+    truth = seq.gt_pose(cur)
+    geometric = _bottle_geometry(seq, cur)
+    spun = truth @ make_pose(rotation_about([0, 0, 1], np.radians(2.0)), np.zeros(3))
+    start = spun @ make_pose(rotation_about([1, 0, 0], np.radians(2.0)), np.array([0.002, 0.0, 0.0]))
+    anchor = unobservable_anchor(start, geometric, 1000.0, 0.001)
+    result = align(start, seq.K, None, None, geometric, 0.001, blind_anchor=anchor).ob_in_cam
+    assert geodesic_deg(result[:3, :3], spun[:3, :3]) < 0.2       # tilt removed, spin kept
+    assert np.linalg.norm(result[:3, 3] - spun[:3, 3]) < 0.0005
+    # The firm all-direction anchor (lost_anchor = all) keeps the tilt error too.
+    corners = geometric.model_points[:8]
+    firm = align(start, seq.K, None, None, geometric, 0.001, anchors_obj=corners, anchor_points=1000.0).ob_in_cam
+    assert geodesic_deg(firm[:3, :3], spun[:3, :3]) > 1.0

@@ -90,3 +90,21 @@ def test_refine_auto_only_touches_smooth_keyframes():
     assert SplatRefineConfig(mode="gs").applies(0.5) and not SplatRefineConfig(mode="icp").applies(0.0)
     with pytest.raises(ValueError, match="refine mode"):
         SplatRefineConfig(mode="always")
+
+
+def test_lost_frames_coast_on_the_spin_and_follow_the_geometry(can_turn_sequence):
+    """While the can's print is out of view every frame is lost. lost_anchor = unobservable lets the
+    geometry correct the tilt and shift and coasts the spin on the tracked frames' velocity; holding
+    the whole prediction (all) lets the tilt phase run away."""
+    seq = can_turn_sequence
+    errors = {}
+    for anchor in ("all", "unobservable"):
+        tracker = OnlineTracker(seq.K, TrackerConfig(lost_anchor=anchor))
+        results = [tracker.step(seq.rgb(i), seq.depth_m(i), seq.mask(i)) for i in range(len(seq))]
+        assert sum(bool(r.flags & FLAG_LOST) for r in results) > 20  # the blind half of the turn
+        errors[anchor] = evaluate_poses(np.stack([r.ob_in_cam for r in results]), seq.gt_poses(),
+                                        MODEL_POINTS).R_err_deg
+    assert errors["unobservable"] < 7.0, errors   # measured 5.2
+    assert errors["all"] > 12.0, errors           # measured 17.5
+    with pytest.raises(ValueError, match="lost_anchor"):
+        TrackerConfig(lost_anchor="some")
