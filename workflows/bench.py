@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -39,20 +40,27 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--sweep", action="append", default=[],
                    help="a Hydra sweep override, e.g. tracker=auto,points (repeatable)")
+    p.add_argument("--ycb-dir", default=os.environ.get("GTR_YCB_DIR", "../shared/data/ycb"),
+                   help="folder of the YCB meshes, for --objects ycb:NAME (default $GTR_YCB_DIR or ../shared/data/ycb)")
     p.add_argument("--no-baseline", action="store_true")
     p.add_argument("--collect-only", action="store_true",
                    help="re-tabulate the runs already under OUT/runs (no generation, no tracking)")
     return p
 
 
+def sequence_name(name: str, noise: str) -> str:
+    """The folder name of one generated sequence (``ycb:TomatoSoupCan`` → ``ycb-TomatoSoupCan_none``)."""
+    return f"{name.replace(':', '-')}_{noise}"
+
+
 def generate(args: argparse.Namespace) -> list[Path]:
     sequences = []
     for noise in args.noise.split(","):
         for name in args.objects.split(","):
-            folder = args.out / "data" / f"{name}_{noise}"
+            folder = args.out / "data" / sequence_name(name, noise)
             if not (folder / "synth.json").is_file():
-                generate_sequence(SynthSpec(object=name, frames=args.frames, noise=noise, seed=args.seed), folder,
-                                  progress=False)
+                generate_sequence(SynthSpec(object=name, frames=args.frames, noise=noise, seed=args.seed,
+                                            ycb_dir=args.ycb_dir), folder, progress=False)
             sequences.append(folder.resolve())
     return sequences
 
@@ -119,7 +127,7 @@ def table(rows: list[dict], objects: list[str], noises: list[str]) -> str:
         for noise in noises:
             cells, rot, trans = [], [], []
             for name in objects:
-                match = [r for r in rows if r["config"] == config and r["sequence"] == f"{name}_{noise}"]
+                match = [r for r in rows if r["config"] == config and r["sequence"] == sequence_name(name, noise)]
                 if not match:
                     cells.append("–")
                     continue
@@ -149,13 +157,13 @@ def main(argv: list[str]) -> int:
     ends = [r for r in rows if r.get("R_end_turn_deg") is not None]
     if ends:
         text += ("\n\nRotation error (°) at the last frame of the turntable phase\n\n| config | "
-                 + " | ".join(f"{o}_{n}" for n in noises for o in objects) + " |\n|---|"
+                 + " | ".join(sequence_name(o, n) for n in noises for o in objects) + " |\n|---|"
                  + "---|" * (len(objects) * len(noises)) + "\n")
         for config in dict.fromkeys(r["config"] for r in ends):
             cells = []
             for n in noises:
                 for o in objects:
-                    match = [r for r in ends if r["config"] == config and r["sequence"] == f"{o}_{n}"]
+                    match = [r for r in ends if r["config"] == config and r["sequence"] == sequence_name(o, n)]
                     cells.append(f"{match[0]['R_end_turn_deg']:.2f}" if match else "–")
             text += f"| {config} | " + " | ".join(cells) + " |\n"
     speed = [f"| {r['config']} | {r['sequence']} | {r['fps']:.1f} | " + ", ".join(

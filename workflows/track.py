@@ -9,6 +9,7 @@ import numpy as np
 from tqdm import tqdm
 
 from gtr.pgo.loop import reexpress_poses
+from gtr.results import FLAG_LOST
 from gtr.tracking.tracker import OnlineTracker, TrackerConfig
 from storage.store import RunStore
 
@@ -61,8 +62,12 @@ def restore_from_store(tracker: OnlineTracker, store: RunStore, start: int) -> N
     results = [store.result(i) for i in range(start)]
     keyframes = [i for i in range(start) if results[i].keyframe]
     last = keyframes[-1]
+    streak = 0  # lost frames ending at the last keyframe: their coasting velocity comes from the poses before
+    while streak <= last and results[last - streak].flags & FLAG_LOST:
+        streak += 1
+    first = max(last + 1 - streak - tracker.history_length, 0)
     tracker.restore([(i, store.rgb(i), store.depth_m(i), results[i].mask, results[i].ob_in_cam) for i in keyframes],
-                    [results[i].ob_in_cam for i in range(max(last + 1 - tracker.config.velocity_window, 0), last + 1)])
+                    [results[i].ob_in_cam for i in range(first, last + 1)], lost_streak=streak)
     for index in range(last + 1, start):  # replay the frames since the last keyframe
         replayed = tracker.step(store.rgb(index), store.depth_m(index), store.mask(index), index=index)
         drift = np.abs(replayed.ob_in_cam - results[index].ob_in_cam).max()

@@ -237,13 +237,8 @@ class OnlineTracker:
         else:
             self._coasting = None
         self.history.append(pose)
-        self.history = self.history[-self._history_length:]
+        self.history = self.history[-self.history_length:]
         return self._result(frame, pose, is_keyframe, complexity, start)
-
-    @property
-    def _history_length(self) -> int:
-        return max(self.config.velocity_window, self.config.coast_window if self.config.lost_anchor == "unobservable"
-                   else 0)
 
     def predict(self) -> np.ndarray:
         """Constant-velocity prediction of the next pose: the mean per-frame motion over the last
@@ -264,19 +259,23 @@ class OnlineTracker:
 
     def _velocity(self, window: int) -> tuple[np.ndarray, np.ndarray]:
         """(camera-frame rotation vector, object-centre displacement) per frame over the last ``window`` poses."""
-        poses = self.history[-window:]
-        steps = len(poses) - 1
-        motion = poses[-1] @ invert_pose(poses[0])  # camera-frame motion over the window
-        rotvec = Rotation.from_matrix(motion[:3, :3]).as_rotvec() / steps
-        return rotvec, (poses[-1][:3, 3] - poses[0][:3, 3]) / steps
+        return _mean_motion(self.history[-window:])
+
+    @property
+    def history_length(self) -> int:
+        """How many recent poses the prediction uses (``restore`` needs at least these)."""
+        return max(self.config.velocity_window,
+                   self.config.coast_window if self.config.lost_anchor == "unobservable" else 0)
+
 
     def restore(self, keyframes: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
-                recent_poses: list[np.ndarray]) -> None:
+                recent_poses: list[np.ndarray], lost_streak: int = 0) -> None:
         """Rebuild the state right after the last stored keyframe.
 
         ``keyframes``: ``(index, rgb, depth_m, mask, ob_in_cam)`` of every keyframe, in order;
         ``recent_poses``: the poses of the frames up to and including the last keyframe (the last
-        ``velocity_window`` are kept).
+        ``history_length`` are kept); ``lost_streak``: how many of the last of them were lost frames (their
+        coasting velocity is re-derived from the poses before them, so pass those too).
         Then ``step`` the frames after the last keyframe again to reach the exact state of the run.
         """
         self.keyframes, self.model, self.history = [], ObjectModel(self.config.voxel_m), []
@@ -287,7 +286,11 @@ class OnlineTracker:
         self._pending_loop = None
         for index, rgb, depth_m, mask, pose in keyframes:
             self._add_keyframe(index, self._prepare(rgb, depth_m, mask, 0), np.asarray(pose, np.float64))
-        self.history = [np.asarray(p, np.float64) for p in recent_poses[-self._history_length:]]
+        recent = [np.asarray(p, np.float64) for p in recent_poses]
+        self.history = recent[-self.history_length:]
+        before = recent[:len(recent) - lost_streak]
+        if lost_streak and self.config.lost_anchor == "unobservable" and len(before) >= 2:
+            self._coasting = _mean_motion(before[-self.config.coast_window:])
         self.frames_seen = keyframes[-1][0] + 1 if keyframes else 0
 
     # ----------------------------------------------------------------------------- stages
@@ -637,6 +640,14 @@ class OnlineTracker:
         return FrameResult(ob_in_cam=pose, keyframe=keyframe, appearance_complexity=frame.complexity,
                            geometric_complexity=complexity, flags=frame.flags, timings_ms=dict(frame.timings),
                            mask=frame.mask, corrected_keyframes={i: new for i, (_, new) in self.corrections.items()})
+
+
+def _mean_motion(poses: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """(camera-frame rotation vector, object-centre displacement) per frame from the first to the last pose."""
+    steps = len(poses) - 1
+    motion = poses[-1] @ invert_pose(poses[0])  # camera-frame motion over the window
+    rotvec = Rotation.from_matrix(motion[:3, :3]).as_rotvec() / steps
+    return rotvec, (poses[-1][:3, 3] - poses[0][:3, 3]) / steps
 
 
 def _unique_points(points: np.ndarray, min_distance_px: float = 2.0) -> np.ndarray:

@@ -22,3 +22,15 @@ def test_bench_prints_the_table(tmp_path):
     assert {r["sequence"] for r in rows} == {"box_none", "dino_none"} and len(rows) == 4
     assert all(r["R_err_deg"] is not None for r in rows)
     assert "Tracking speed" in proc.stdout
+
+
+def test_bench_generates_ycb_sequences_from_the_mesh_folder(tmp_path, shared_data):
+    import argparse
+
+    from workflows.bench import generate, sequence_name
+
+    args = argparse.Namespace(objects="ycb:TomatoSoupCan", noise="none", frames=3, seed=0, out=tmp_path,
+                              ycb_dir=str(shared_data / "ycb"))
+    (folder,) = generate(args)
+    assert folder.name == sequence_name("ycb:TomatoSoupCan", "none") == "ycb-TomatoSoupCan_none"
+    assert (folder / "synth.json").is_file() and len(list((folder / "rgb").iterdir())) == 3

@@ -14,7 +14,8 @@ import numpy as np
 
 from gtr.synth.generate import SynthSpec, generate_sequence
 from gtr.synth.trajectory import TurntableTrajectory
-from gtr.tracking.tracker import TrackerConfig
+from gtr.results import FLAG_LOST
+from gtr.tracking.tracker import OnlineTracker, TrackerConfig
 from storage.store import RunStore
 from workflows.ingest import ingest_sequence
 from workflows.track import TrackingActor
@@ -52,3 +53,29 @@ def test_killed_tracking_resumes_to_identical_poses(tmp_path):
     assert summary["resumed_at"] == done and summary["tracked"] == 14 - done
     np.testing.assert_allclose(RunStore.open(killed).poses(), RunStore.open(reference).poses(), atol=1e-6)
     np.testing.assert_array_equal(RunStore.open(killed).keyframes(), RunStore.open(reference).keyframes())
+
+
+def test_resume_inside_a_lost_streak_coasts_on_the_same_velocity(tmp_path):
+    """Stopped while the can's print is out of view (every frame lost), the resumed run re-derives the
+    coasting velocity from the poses before the streak and continues as if never stopped."""
+    spec = SynthSpec(object="can", frames=40, width=320, height=240,
+                     trajectory=TurntableTrajectory(turn_deg=240.0, tilt_deg=20.0))
+    seq_dir = generate_sequence(spec, tmp_path / "seq", progress=False)
+    config = dataclasses.asdict(TrackerConfig())
+    reference = tmp_path / "reference.zarr"
+    ingest_sequence(str(seq_dir), str(reference), progress=False)
+    TrackingActor(str(reference), config).run(progress=False)
+    flags = [RunStore.open(reference, mode="r").result(i).flags for i in range(40)]
+    lost = [i for i, f in enumerate(flags) if f & FLAG_LOST]
+    stop = lost[len(lost) // 2]
+    assert stop - 3 in lost and stop - 1 in lost, lost  # inside a streak
+
+    partial = tmp_path / "partial.zarr"
+    ingest_sequence(str(seq_dir), str(partial), progress=False)
+    store = RunStore.open(partial)
+    tracker = OnlineTracker(store.K, TrackerConfig(**config))
+    for index in range(stop):
+        store.write_result(index, tracker.step(store.rgb(index), store.depth_m(index), store.mask(index), index=index))
+    summary = TrackingActor(str(partial), config).run(progress=False)
+    assert summary["resumed_at"] == stop
+    np.testing.assert_allclose(RunStore.open(partial).poses(), RunStore.open(reference).poses(), atol=1e-6)
