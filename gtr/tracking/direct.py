@@ -198,8 +198,8 @@ def unobservable_anchor(pose: np.ndarray, geometric: GeometricTarget, weight_poi
 
 def _centred_scaling(centre: np.ndarray, radius: float) -> np.ndarray:
     """The 6x6 map [ω, v] → [r ω, v + ω × c] (rotation about ``centre``, in metres at ``radius``)."""
-    skew = np.array([[0.0, -centre[2], centre[1]], [centre[2], 0.0, -centre[0]], [-centre[1], centre[0], 0.0]])
-    return np.block([[radius * np.eye(3), np.zeros((3, 3))], [-skew, np.eye(3)]])
+    minus_skew = _skew_rows(centre[None])[0]  # −[c]×: ω × c = −[c]× ω
+    return np.block([[radius * np.eye(3), np.zeros((3, 3))], [minus_skew, np.eye(3)]])
 
 
 def _tangent_from(start: np.ndarray, pose: np.ndarray) -> np.ndarray:

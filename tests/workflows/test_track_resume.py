@@ -28,14 +28,20 @@ CHILD = textwrap.dedent("""
 """)
 
 
-def test_killed_tracking_resumes_to_identical_poses(tmp_path):
-    spec = SynthSpec(object="drill", frames=14, width=320, height=240,
-                     trajectory=TurntableTrajectory(turn_deg=50.0, tilt_deg=20.0))
+def _tracked_reference(tmp_path, obj: str, frames: int, turn_deg: float):
+    """(sequence folder, tracker config dict, store tracked in one go) of a short synthetic turn."""
+    spec = SynthSpec(object=obj, frames=frames, width=320, height=240,
+                     trajectory=TurntableTrajectory(turn_deg=turn_deg, tilt_deg=20.0))
     seq_dir = generate_sequence(spec, tmp_path / "seq", progress=False)
     config = dataclasses.asdict(TrackerConfig())
     reference = tmp_path / "reference.zarr"
     ingest_sequence(str(seq_dir), str(reference), progress=False)
     TrackingActor(str(reference), config).run(progress=False)
+    return seq_dir, config, reference
+
+
+def test_killed_tracking_resumes_to_identical_poses(tmp_path):
+    seq_dir, config, reference = _tracked_reference(tmp_path, "drill", 14, turn_deg=50.0)
 
     killed = tmp_path / "killed.zarr"
     ingest_sequence(str(seq_dir), str(killed), progress=False)
@@ -58,13 +64,7 @@ def test_killed_tracking_resumes_to_identical_poses(tmp_path):
 def test_resume_inside_a_lost_streak_coasts_on_the_same_velocity(tmp_path):
     """Stopped while the can's print is out of view (every frame lost), the resumed run re-derives the
     coasting velocity from the poses before the streak and continues as if never stopped."""
-    spec = SynthSpec(object="can", frames=40, width=320, height=240,
-                     trajectory=TurntableTrajectory(turn_deg=240.0, tilt_deg=20.0))
-    seq_dir = generate_sequence(spec, tmp_path / "seq", progress=False)
-    config = dataclasses.asdict(TrackerConfig())
-    reference = tmp_path / "reference.zarr"
-    ingest_sequence(str(seq_dir), str(reference), progress=False)
-    TrackingActor(str(reference), config).run(progress=False)
+    seq_dir, config, reference = _tracked_reference(tmp_path, "can", 40, turn_deg=240.0)
     flags = [RunStore.open(reference, mode="r").result(i).flags for i in range(40)]
     lost = [i for i, f in enumerate(flags) if f & FLAG_LOST]
     stop = lost[len(lost) // 2]
