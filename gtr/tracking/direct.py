@@ -184,11 +184,10 @@ def unobservable_anchor(pose: np.ndarray, geometric: GeometricTarget, weight_poi
 
     to_scaled, blind = blind_directions(centroid)
     if blind.shape[1]:
-        twists = np.linalg.solve(to_scaled, blind)                   # blind directions as [ω, v]
         rotational = np.linalg.norm(blind[:3], axis=0)
         k = int(np.argmax(rotational))
         if rotational[k] > 0.5:
-            omega, v = twists[:3, k], twists[3:, k]
+            omega, v = np.split(np.linalg.solve(to_scaled, blind[:, k]), 2)   # that direction as [ω, v]
             on_axis = np.cross(omega, v) / float(omega @ omega)       # v = c × ω for a rotation about c
             unit = omega / np.linalg.norm(omega)
             centre = on_axis + float((centroid - on_axis) @ unit) * unit
