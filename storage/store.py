@@ -284,6 +284,11 @@ class RunStore:
         stages[stage] = info or {}
         self.group.attrs["stages"] = stages
 
+    def forget_stages(self, stages: list[str]) -> None:
+        """Unmark whole-run stages whose inputs changed (e.g. the poses), so that they run again."""
+        kept = {k: v for k, v in dict(self.group.attrs.get("stages", {})).items() if k not in stages}
+        self.group.attrs["stages"] = kept
+
     def stage_done(self, stage: str) -> bool:
         return stage in self.group.attrs.get("stages", {})
 

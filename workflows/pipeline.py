@@ -85,6 +85,9 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
     tracked = ray.get(actor.run.remote(bool(cfg.progress)))
     ray.kill(actor)
     timings["track_s"] = time.perf_counter() - mark
+    if tracked["offline_pgo"] is not None:
+        timings["pgo_offline_s"] = tracked["offline_pgo"]["seconds"]
+        timings["track_s"] -= timings["pgo_offline_s"]
     if tracked["resumed_at"] is not None:
         log.info("tracking resumed at frame %d", tracked["resumed_at"])
     summary = write_pose_outputs(str(store_path), str(out_dir))

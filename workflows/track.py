@@ -4,6 +4,7 @@ result back as it is produced; a killed run resumes from the store and ends with
 from __future__ import annotations
 
 import logging
+import time
 
 import numpy as np
 from tqdm import tqdm
@@ -29,23 +30,54 @@ class TrackingActor:
         self.config = TrackerConfig(**config)
 
     def run(self, progress: bool = True) -> dict:
-        """Track every frame not yet tracked; returns ``{"tracked": n, "resumed_at": i or None}``."""
+        """Track every frame not yet tracked, then (``pgo.offline``) close the loops over the stored
+        keyframes once; returns ``{"tracked": n, "resumed_at": i or None, "offline_pgo": info or None}``
+        (info: what :func:`close_loops_offline` returns)."""
         store = RunStore.open(self.store_path)
-        tracker = OnlineTracker(store.K, self.config)
         start = store.first_missing("track")
-        if start is None:
-            return {"tracked": 0, "resumed_at": None}
-        if start > 0:
-            restore_from_store(tracker, store, start)
-        for index in tqdm(range(start, store.n_frames), desc="track", disable=not progress, leave=False):
-            result = tracker.step(store.rgb(index), store.depth_m(index), store.mask(index), index=index)
-            store.write_result(index, result)
-            if result.corrected_keyframes:  # a loop closed: re-express every earlier frame
-                _apply_corrections(store, index, result.corrected_keyframes)
-        corrected = tracker.finish()  # a loop still waiting for its nearest keyframe closes now
-        if corrected:
-            _apply_corrections(store, store.n_frames - 1, corrected)
-        return {"tracked": store.n_frames - start, "resumed_at": start if start > 0 else None}
+        summary = {"tracked": 0, "resumed_at": None, "offline_pgo": None}
+        if start is not None:
+            tracker = OnlineTracker(store.K, self.config)
+            if start > 0:
+                restore_from_store(tracker, store, start)
+            for index in tqdm(range(start, store.n_frames), desc="track", disable=not progress, leave=False):
+                result = tracker.step(store.rgb(index), store.depth_m(index), store.mask(index), index=index)
+                store.write_result(index, result)
+                if result.corrected_keyframes:  # a loop closed: re-express every earlier frame
+                    _apply_corrections(store, index, result.corrected_keyframes)
+            corrected = tracker.finish()  # a loop still waiting for its nearest keyframe closes now
+            if corrected:
+                _apply_corrections(store, store.n_frames - 1, corrected)
+            summary.update(tracked=store.n_frames - start, resumed_at=start if start > 0 else None)
+        if self.config.pgo.offline and not store.stage_done(OFFLINE_PGO_STAGE):
+            summary["offline_pgo"] = close_loops_offline(store, self.config)
+        return summary
+
+
+OFFLINE_PGO_STAGE = "pgo_offline"
+
+
+def close_loops_offline(store: RunStore, config: TrackerConfig) -> dict:
+    """Replay the stored keyframes through loop closure and the pose graph (``pgo.offline``), rewrite
+    every frame's pose relative to its corrected keyframe, and mark the stage done; returns
+    ``{"closures": loops closed, "keyframes_moved": n, "seconds": s}``. The poses are rewritten before the mark, so a run killed in between replays again
+    on the corrected poses (their loop discrepancy is then ~0: the second pass moves them little)."""
+    start = time.perf_counter()
+    results = [store.result(i) for i in range(store.n_frames)]
+    keyframes = [(i, store.rgb(i), store.depth_m(i), results[i].mask, results[i].ob_in_cam)
+                 for i in range(store.n_frames) if results[i].keyframe]
+    replay = OnlineTracker(store.K, config)
+    corrected = replay.close_loops_offline(keyframes)
+    if corrected:
+        _apply_corrections(store, store.n_frames - 1, corrected)
+        # Everything built from the poses (the reconstruction stages) is stale now.
+        store.forget_stages([s for s in store.status().stages_done if s != OFFLINE_PGO_STAGE])
+    info = {"closures": replay.loop.closures, "keyframes_moved": len(corrected),
+            "seconds": round(time.perf_counter() - start, 3)}
+    store.mark_stage_done(OFFLINE_PGO_STAGE, info)
+    log.info("offline loop closure: %d loop(s) closed, %d keyframes moved (%.1f s)", info["closures"],
+             info["keyframes_moved"], info["seconds"])
+    return info
 
 
 def _apply_corrections(store: RunStore, upto: int, corrected: dict[int, np.ndarray]) -> None:

@@ -1,5 +1,6 @@
 # Loop closure (DESIGN §5) and sparse reprojection pose-graph optimisation over the keyframes.
 enabled: true
+offline: false                   # pgo=offline closes the loops after tracking instead (conf/pgo/offline.yaml)
 visibility: 0.9                  # canonical frame's query points surviving in the current keyframe ...
 visibility_near: 0.5             # ... or this many once the turn is back under near_deg
 near_deg: 90.0

@@ -19,7 +19,8 @@ from gtr.geometry import geodesic_deg
 
 @dataclass
 class PGOConfig:
-    enabled: bool = False                    # pgo=on|off
+    enabled: bool = False                    # pgo=on|off: close loops online, while tracking
+    offline: bool = False                    # pgo=offline: close them after tracking, over the stored keyframes
     visibility: float = 0.9                  # canonical query points surviving in the current keyframe
     visibility_near: float = 0.5             # ... enough once the distance is back under near_deg
     near_deg: float = 90.0

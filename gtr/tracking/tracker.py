@@ -550,6 +550,37 @@ class OnlineTracker:
             self._finish_pending_loop()
         return {i: new for i, (_, new) in self.corrections.items()}
 
+    def close_loops_offline(self, keyframes: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
+                            ) -> dict[int, np.ndarray]:
+        """``pgo.offline``: loop closure over a finished run's keyframe pool, without tracking again.
+
+        ``keyframes``: ``(index, rgb, depth_m, mask, ob_in_cam)`` of every stored keyframe, in order. They
+        are replayed through the online loop search and pose graph: each enters at its stored pose carried
+        by the corrections made so far (it keeps its stored pose relative to the previous keyframe, as
+        tracking would have given it). Returns the keyframes whose pose changed (frame index -> 4x4).
+        The replay replaces this tracker's state; use a fresh tracker for it.
+        """
+        self.keyframes, self.model, self.history = [], ObjectModel(self.config.voxel_m), []
+        self._coasting, self._pending_loop = None, None
+        self.loop = LoopDetector(self.config.pgo, self.config.keyframe_rotation_deg)
+        stored: dict[int, np.ndarray] = {}
+        for index, rgb, depth_m, mask, pose in keyframes:
+            pose = np.asarray(pose, np.float64)
+            if self.keyframes:
+                previous = self.keyframes[-1]
+                carried = previous.ob_in_cam @ invert_pose(stored[previous.index]) @ pose
+            else:
+                carried = pose
+            stored[index] = pose
+            frame = self._prepare(rgb, depth_m, mask, 0)
+            self._add_keyframe(index, frame, carried, feed_splats=False)
+            self._close_loop(frame)
+        if self._pending_loop is not None:
+            self._finish_pending_loop()
+        self.corrections = {}
+        return {kf.index: kf.ob_in_cam.copy() for kf in self.keyframes
+                if np.abs(kf.ob_in_cam - stored[kf.index]).max() > 1e-12}
+
     def _finish_pending_loop(self) -> bool:
         """Optimise the keyframe pose graph with the pending loop edge; re-express every keyframe (and
         the fused model) and record the corrections. True if the loop edge survived verification."""
@@ -606,8 +637,8 @@ class OnlineTracker:
             frame.flags |= FLAG_GS_REFINED if accepted else FLAG_GS_REJECTED
         return refined
 
-    def _add_keyframe(self, index: int, frame: _Frame, pose: np.ndarray, complexity: float | None = None
-                      ) -> Keyframe:
+    def _add_keyframe(self, index: int, frame: _Frame, pose: np.ndarray, complexity: float | None = None,
+                      feed_splats: bool = True) -> Keyframe:
         cfg = self.config
         if complexity is None:
             complexity = self._frame_complexity(frame)
@@ -627,7 +658,7 @@ class OnlineTracker:
                       sample_target(frame.photo_image, frame.depth_m, frame.mask, self.K, pose, cfg.photometric_points),
                       frame.low_texture, complexity, self._edge_to(frame, pose))
         self.keyframes.append(kf)
-        if cfg.splat.applies(complexity) or (cfg.splat.mode == "auto" and not self.splats):
+        if feed_splats and (cfg.splat.applies(complexity) or (cfg.splat.mode == "auto" and not self.splats)):
             # Keyframes of smooth geometry (and the first one) feed the render-and-compare pool.
             self.splats.add(index, frame.rgb, frame.depth_m, frame.mask, pose)
         self.model.add(cloud, pose)

@@ -72,3 +72,26 @@ def test_a_full_turn_closes_a_loop_and_stays_accurate(full_turn):
     errors = [geodesic_deg(a[:3, :3], b[:3, :3]) for a, b in zip(aligned, seq.gt_poses())]
     turn = int(0.75 * len(seq))                  # the turntable phase (the rest is the tilt)
     assert np.mean(errors[:turn]) < 0.3 and errors[turn - 1] < 0.5, errors
+
+
+def test_offline_replay_closes_the_loop_over_stored_keyframes(full_turn):
+    seq = full_turn
+    tracker = OnlineTracker(seq.K, TrackerConfig())          # pgo off: the chain's poses
+    results = [tracker.step(seq.rgb(i), seq.depth_m(i), seq.mask(i), index=i) for i in range(len(seq))]
+    poses = np.array([r.ob_in_cam for r in results])
+    is_keyframe = np.array([r.keyframe for r in results])
+    replay = OnlineTracker(seq.K, TrackerConfig(pgo=PGOConfig(offline=True)))
+    corrected = replay.close_loops_offline([(i, seq.rgb(i), seq.depth_m(i), seq.mask(i), poses[i])
+                                            for i in np.flatnonzero(is_keyframe)])
+    assert replay.loop.closures == 1 and len(corrected) >= is_keyframe.sum() - 1
+    assert set(corrected) <= set(np.flatnonzero(is_keyframe))
+
+    def errors(p):
+        aligned = align_first_frame(np.asarray(p), seq.gt_poses())
+        return np.array([geodesic_deg(a[:3, :3], b[:3, :3]) for a, b in zip(aligned, seq.gt_poses())])
+
+    before, after = errors(poses), errors(reexpress_poses(poses, is_keyframe, corrected))
+    turn = int(0.75 * len(seq))
+    # Measured: end of the turn 0.052° -> 0.030°, mean 0.057° -> 0.052°.
+    assert after[turn - 1] < 0.8 * before[turn - 1], (before[turn - 1], after[turn - 1])
+    assert after[:turn].mean() < 0.3

@@ -20,13 +20,14 @@ def test_refine_groups_compose(refine):
     assert config.splat.pose.levels == (4, 2)
 
 
-@pytest.mark.parametrize("pgo, enabled", [("on", True), ("off", False)])
-def test_pgo_groups_compose(pgo, enabled):
+@pytest.mark.parametrize("pgo, enabled, offline", [("on", True, False), ("off", False, False),
+                                                   ("offline", False, True)])
+def test_pgo_groups_compose(pgo, enabled, offline):
     with initialize_config_module("conf", version_base=None):
         cfg = compose("config", overrides=[f"pgo={pgo}", "input=x", "output=y"])
     config = tracker_config(OmegaConf.to_container(cfg.tracker, resolve=True),
                             OmegaConf.to_container(cfg.refine, resolve=True),
                             OmegaConf.to_container(cfg.pgo, resolve=True))
-    assert config.pgo.enabled is enabled
-    if enabled:
+    assert config.pgo.enabled is enabled and config.pgo.offline is offline
+    if enabled or offline:
         assert config.pgo.deltas_px == (32.0, 8.0, 2.0) and config.pgo.kernel == "cauchy"

@@ -15,6 +15,7 @@ import numpy as np
 from gtr.synth.generate import SynthSpec, generate_sequence
 from gtr.synth.trajectory import TurntableTrajectory
 from gtr.results import FLAG_LOST
+from gtr.pgo.loop import PGOConfig
 from gtr.tracking.tracker import OnlineTracker, TrackerConfig
 from storage.store import RunStore
 from workflows.ingest import ingest_sequence
@@ -79,3 +80,28 @@ def test_resume_inside_a_lost_streak_coasts_on_the_same_velocity(tmp_path):
     summary = TrackingActor(str(partial), config).run(progress=False)
     assert summary["resumed_at"] == stop
     np.testing.assert_allclose(RunStore.open(partial).poses(), RunStore.open(reference).poses(), atol=1e-6)
+
+
+def test_offline_loop_closure_rewrites_the_poses_once_and_forgets_the_stale_mesh(tmp_path):
+    spec = SynthSpec(object="box", frames=32, width=320, height=240,
+                     trajectory=TurntableTrajectory(turn_deg=360.0, tilt_deg=0.0))
+    seq_dir = generate_sequence(spec, tmp_path / "seq", progress=False)
+    store_path = tmp_path / "run.zarr"
+    ingest_sequence(str(seq_dir), str(store_path), progress=False)
+    TrackingActor(str(store_path), dataclasses.asdict(TrackerConfig())).run(progress=False)
+    chain = RunStore.open(store_path).poses()
+    RunStore.open(store_path).mark_stage_done("recon", {"vertices": 1})    # a mesh built from those poses
+
+    offline = dataclasses.asdict(TrackerConfig(pgo=PGOConfig(offline=True)))
+    summary = TrackingActor(str(store_path), offline).run(progress=False)
+    store = RunStore.open(store_path)
+    assert summary["tracked"] == 0 and summary["offline_pgo"]["closures"] == 1
+    assert summary["offline_pgo"]["keyframes_moved"] > 0
+    assert store.stage_done("pgo_offline") and not store.stage_done("recon")
+    corrected = store.poses()
+    assert np.abs(corrected - chain).max() > 1e-6
+    np.testing.assert_allclose(corrected[0], chain[0], atol=1e-12)          # the first keyframe is the gauge
+
+    again = TrackingActor(str(store_path), offline).run(progress=False)      # done once: not replayed
+    assert again["offline_pgo"] is None
+    np.testing.assert_array_equal(RunStore.open(store_path).poses(), corrected)
