@@ -86,8 +86,11 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
     ray.kill(actor)
     timings["track_s"] = time.perf_counter() - mark
     if tracked["offline_pgo"] is not None:
-        timings["pgo_offline_s"] = tracked["offline_pgo"]["seconds"]
+        offline = tracked["offline_pgo"]
+        timings["pgo_offline_s"] = offline["seconds"]
         timings["track_s"] -= timings["pgo_offline_s"]
+        log.info("offline loop closure: %d loop(s) closed, %d keyframes moved (%.1f s)", offline["closures"],
+                 offline["keyframes_moved"], offline["seconds"])
     if tracked["resumed_at"] is not None:
         log.info("tracking resumed at frame %d", tracked["resumed_at"])
     summary = write_pose_outputs(str(store_path), str(out_dir))

@@ -75,8 +75,6 @@ def close_loops_offline(store: RunStore, config: TrackerConfig) -> dict:
     info = {"closures": replay.loop.closures, "keyframes_moved": len(corrected),
             "seconds": round(time.perf_counter() - start, 3)}
     store.mark_stage_done(OFFLINE_PGO_STAGE, info)
-    log.info("offline loop closure: %d loop(s) closed, %d keyframes moved (%.1f s)", info["closures"],
-             info["keyframes_moved"], info["seconds"])
     return info
 
 

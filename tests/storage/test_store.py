@@ -55,7 +55,10 @@ def test_stage_markers(tmp_path):
     store = make_store(tmp_path / "run.zarr")
     assert not store.stage_done("recon")
     store.mark_stage_done("recon", {"seconds": 1.5})
-    assert RunStore.open(tmp_path / "run.zarr").status().stages_done == ["recon"]
+    store.mark_stage_done("gs_fit")
+    assert RunStore.open(tmp_path / "run.zarr").status().stages_done == ["gs_fit", "recon"]
+    store.forget_stages(["recon", "never_ran"])
+    assert RunStore.open(tmp_path / "run.zarr").status().stages_done == ["gs_fit"]
 
 
 def test_schema_version_is_checked(tmp_path):
