@@ -60,7 +60,8 @@ OFFLINE_PGO_STAGE = "pgo_offline"
 def close_loops_offline(store: RunStore, config: TrackerConfig) -> dict:
     """Replay the stored keyframes through loop closure and the pose graph (``pgo.offline``), rewrite
     every frame's pose relative to its corrected keyframe, and mark the stage done; returns
-    ``{"closures": loops closed, "keyframes_moved": n, "seconds": s}``. The poses are rewritten before the mark, so a run killed in between replays again
+    ``{"closures": loops closed (a closing edge may still fail verification), "keyframes_moved": n,
+    "seconds": s}``. The poses are rewritten before the mark, so a run killed in between replays again
     on the corrected poses (their loop discrepancy is then ~0: the second pass moves them little)."""
     start = time.perf_counter()
     results = [store.result(i) for i in range(store.n_frames)]

@@ -278,12 +278,8 @@ class OnlineTracker:
         coasting velocity is re-derived from the poses before them, so pass those too).
         Then ``step`` the frames after the last keyframe again to reach the exact state of the run.
         """
-        self.keyframes, self.model, self.history = [], ObjectModel(self.config.voxel_m), []
-        self._coasting = None
-        self.splats = KeyframeSplats(self.K, self.config.splat)
         # The loop search starts afresh (its state is not stored): see the README's known limits.
-        self.loop = LoopDetector(self.config.pgo, self.config.keyframe_rotation_deg)
-        self._pending_loop = None
+        self._reset_keyframe_state()
         for index, rgb, depth_m, mask, pose in keyframes:
             self._add_keyframe(index, self._prepare(rgb, depth_m, mask, 0), np.asarray(pose, np.float64))
         recent = [np.asarray(p, np.float64) for p in recent_poses]
@@ -292,6 +288,14 @@ class OnlineTracker:
         if lost_streak and self.config.lost_anchor == "unobservable" and len(before) >= 2:
             self._coasting = _mean_motion(before[-self.config.coast_window:])
         self.frames_seen = keyframes[-1][0] + 1 if keyframes else 0
+
+    def _reset_keyframe_state(self) -> None:
+        """Empty keyframe pool, fused model, 3DGS pool, pose history and loop search."""
+        self.keyframes, self.model, self.history = [], ObjectModel(self.config.voxel_m), []
+        self._coasting = None
+        self.splats = KeyframeSplats(self.K, self.config.splat)
+        self.loop = LoopDetector(self.config.pgo, self.config.keyframe_rotation_deg)
+        self._pending_loop = None
 
     # ----------------------------------------------------------------------------- stages
     def _prepare(self, rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray, flags: int) -> _Frame:
@@ -560,9 +564,7 @@ class OnlineTracker:
         tracking would have given it). Returns the keyframes whose pose changed (frame index -> 4x4).
         The replay replaces this tracker's state; use a fresh tracker for it.
         """
-        self.keyframes, self.model, self.history = [], ObjectModel(self.config.voxel_m), []
-        self._coasting, self._pending_loop = None, None
-        self.loop = LoopDetector(self.config.pgo, self.config.keyframe_rotation_deg)
+        self._reset_keyframe_state()
         stored: dict[int, np.ndarray] = {}
         for index, rgb, depth_m, mask, pose in keyframes:
             pose = np.asarray(pose, np.float64)
