@@ -1,8 +1,11 @@
 """``gtr bench``: generate the six synthetic sequences, run the configs as one Hydra multirun,
 run the open3d odometry baseline, evaluate, and print the paper-style table.
 
-    gtr bench --out bench [--objects box,can,...] [--noise none,real] [--frames 120]
+    gtr bench --out bench [--objects box,can,...] [--noise none,real] [--frames 120] [--seeds 0,1,2]
               [--sweep tracker=auto,points --sweep refine.refine_all_frames=true,false]
+
+With several seeds (a different print, texture and noise draw per seed) every table is printed per seed
+and then as the mean over the seeds: differences at the noise floor show whether they hold.
 """
 
 from __future__ import annotations
@@ -37,7 +40,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--objects", default=",".join(PROCEDURAL_OBJECTS))
     p.add_argument("--noise", default="none,real")
     p.add_argument("--frames", type=int, default=120)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seeds", "--seed", dest="seeds", default="0",
+                   help="generator seed(s), comma-separated (tables per seed and their mean)")
     p.add_argument("--sweep", action="append", default=[],
                    help="a Hydra sweep override, e.g. tracker=auto,points (repeatable)")
     p.add_argument("--ycb-dir", default=os.environ.get("GTR_YCB_DIR", "../shared/data/ycb"),
@@ -48,20 +52,30 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def sequence_name(name: str, noise: str) -> str:
-    """The folder name of one generated sequence (``ycb:TomatoSoupCan`` → ``ycb-TomatoSoupCan_none``)."""
-    return f"{name.replace(':', '-')}_{noise}"
+def sequence_name(name: str, noise: str, seed: int = 0) -> str:
+    """The folder name of one generated sequence (``ycb:TomatoSoupCan`` → ``ycb-TomatoSoupCan_none``;
+    seeds other than 0 add ``_seed<k>``)."""
+    return f"{name.replace(':', '-')}_{noise}" + (f"_seed{seed}" if seed else "")
+
+
+def seed_list(text: str) -> list[int]:
+    try:
+        seeds = [int(s) for s in str(text).split(",")]
+    except ValueError:
+        raise SystemExit(f"gtr bench: error: --seeds must be comma-separated integers. Got {text!r}") from None
+    return list(dict.fromkeys(seeds))
 
 
 def generate(args: argparse.Namespace) -> list[Path]:
     sequences = []
-    for noise in args.noise.split(","):
-        for name in args.objects.split(","):
-            folder = args.out / "data" / sequence_name(name, noise)
-            if not (folder / "synth.json").is_file():
-                generate_sequence(SynthSpec(object=name, frames=args.frames, noise=noise, seed=args.seed,
-                                            ycb_dir=args.ycb_dir), folder, progress=False)
-            sequences.append(folder.resolve())
+    for seed in seed_list(args.seeds):
+        for noise in args.noise.split(","):
+            for name in args.objects.split(","):
+                folder = args.out / "data" / sequence_name(name, noise, seed)
+                if not (folder / "synth.json").is_file():
+                    generate_sequence(SynthSpec(object=name, frames=args.frames, noise=noise, seed=seed,
+                                                ycb_dir=args.ycb_dir), folder, progress=False)
+                sequences.append(folder.resolve())
     return sequences
 
 
@@ -118,8 +132,14 @@ def end_of_turn_error(pose_folder: Path, sequence: Path) -> float | None:
     return float(geodesic_deg(aligned[last][:3, :3], seq.gt_poses()[last][:3, :3]))
 
 
-def table(rows: list[dict], objects: list[str], noises: list[str]) -> str:
-    """Markdown: one row per (config, noise), columns R / T / CD per object and the mean."""
+def _matches(rows: list[dict], config: str, name: str, noise: str, seeds: list[int]) -> list[dict]:
+    names = {sequence_name(name, noise, seed) for seed in seeds}
+    return [r for r in rows if r["config"] == config and r["sequence"] in names]
+
+
+def table(rows: list[dict], objects: list[str], noises: list[str], seeds: list[int] = (0,)) -> str:
+    """Markdown: one row per (config, noise), columns R / T / CD per object and the mean; with several
+    ``seeds`` every figure is the mean over them."""
     lines = ["| method | noise | " + " | ".join(f"{o} R° / T mm / CD mm" for o in objects) + " | mean R° / T mm |",
              "|---|---|" + "---|" * (len(objects) + 1)]
     configs = list(dict.fromkeys(r["config"] for r in rows))
@@ -127,20 +147,41 @@ def table(rows: list[dict], objects: list[str], noises: list[str]) -> str:
         for noise in noises:
             cells, rot, trans = [], [], []
             for name in objects:
-                match = [r for r in rows if r["config"] == config and r["sequence"] == sequence_name(name, noise)]
+                match = _matches(rows, config, name, noise, seeds)
                 if not match:
                     cells.append("–")
                     continue
-                r = match[0]
-                rot.append(r["R_err_deg"])
-                trans.append(r["T_err_mm"])
-                cd = f"{r['CD_mm']:.2f}" if r.get("CD_mm") is not None else "–"
-                cells.append(f"{r['R_err_deg']:.2f} / {r['T_err_mm']:.2f} / {cd}")
+                r_err = float(np.mean([r["R_err_deg"] for r in match]))
+                t_err = float(np.mean([r["T_err_mm"] for r in match]))
+                rot.append(r_err)
+                trans.append(t_err)
+                cds = [r["CD_mm"] for r in match if r.get("CD_mm") is not None]
+                cd = f"{np.mean(cds):.2f}" if cds else "–"
+                cells.append(f"{r_err:.2f} / {t_err:.2f} / {cd}")
             if rot:
                 label = config if config == BASELINE else f"gtr {config}"
                 lines.append(f"| {label} | {noise} | " + " | ".join(cells)
                              + f" | {np.mean(rot):.2f} / {np.mean(trans):.2f} |")
     return "\n".join(lines)
+
+
+def end_of_turn_table(rows: list[dict], objects: list[str], noises: list[str], seeds: list[int] = (0,)) -> str:
+    """Markdown: the rotation error at the end of the turntable phase per config and sequence (mean over
+    ``seeds``); empty when no row has it."""
+    ends = [r for r in rows if r.get("R_end_turn_deg") is not None]
+    if not ends:
+        return ""
+    text = ("Rotation error (°) at the last frame of the turntable phase\n\n| config | "
+            + " | ".join(sequence_name(o, n) for n in noises for o in objects) + " |\n|---|"
+            + "---|" * (len(objects) * len(noises)) + "\n")
+    for config in dict.fromkeys(r["config"] for r in ends):
+        cells = []
+        for n in noises:
+            for o in objects:
+                match = _matches(ends, config, o, n, seeds)
+                cells.append(f"{np.mean([r['R_end_turn_deg'] for r in match]):.2f}" if match else "–")
+        text += f"| {config} | " + " | ".join(cells) + " |\n"
+    return text
 
 
 def main(argv: list[str]) -> int:
@@ -153,19 +194,15 @@ def main(argv: list[str]) -> int:
         for sequence in sequences:
             metrics = baseline(sequence)
             rows.append({"config": BASELINE, "sequence": sequence.name, **metrics, "CD_mm": None})
-    text = table(rows, objects, noises)
-    ends = [r for r in rows if r.get("R_end_turn_deg") is not None]
-    if ends:
-        text += ("\n\nRotation error (°) at the last frame of the turntable phase\n\n| config | "
-                 + " | ".join(sequence_name(o, n) for n in noises for o in objects) + " |\n|---|"
-                 + "---|" * (len(objects) * len(noises)) + "\n")
-        for config in dict.fromkeys(r["config"] for r in ends):
-            cells = []
-            for n in noises:
-                for o in objects:
-                    match = [r for r in ends if r["config"] == config and r["sequence"] == sequence_name(o, n)]
-                    cells.append(f"{match[0]['R_end_turn_deg']:.2f}" if match else "–")
-            text += f"| {config} | " + " | ".join(cells) + " |\n"
+    seeds = seed_list(args.seeds)
+    blocks = [(f"Seed {seed}\n\n" if len(seeds) > 1 else "", [seed]) for seed in seeds]
+    if len(seeds) > 1:
+        blocks.append((f"Mean over seeds {', '.join(map(str, seeds))}\n\n", seeds))
+    parts = []
+    for heading, chosen in blocks:
+        ends = end_of_turn_table(rows, objects, noises, chosen)
+        parts.append(heading + table(rows, objects, noises, chosen) + ("\n\n" + ends if ends else ""))
+    text = "\n\n".join(parts)
     speed = [f"| {r['config']} | {r['sequence']} | {r['fps']:.1f} | " + ", ".join(
         f"{k} {v:.0f}" for k, v in sorted(r["median_ms"].items())) + " |" for r in rows if "median_ms" in r]
     report = (text + "\n\nTracking speed (frames/s over the whole sequence; median ms per frame and stage)\n\n"

@@ -29,8 +29,23 @@ def test_bench_generates_ycb_sequences_from_the_mesh_folder(tmp_path, shared_dat
 
     from workflows.bench import generate, sequence_name
 
-    args = argparse.Namespace(objects="ycb:TomatoSoupCan", noise="none", frames=3, seed=0, out=tmp_path,
+    args = argparse.Namespace(objects="ycb:TomatoSoupCan", noise="none", frames=3, seeds="0", out=tmp_path,
                               ycb_dir=str(shared_data / "ycb"))
     (folder,) = generate(args)
     assert folder.name == sequence_name("ycb:TomatoSoupCan", "none") == "ycb-TomatoSoupCan_none"
     assert (folder / "synth.json").is_file() and len(list((folder / "rgb").iterdir())) == 3
+
+
+def test_several_seeds_give_tables_per_seed_and_their_mean():
+    from workflows.bench import end_of_turn_table, seed_list, sequence_name, table
+
+    assert sequence_name("box", "real") == "box_real" and sequence_name("box", "real", 2) == "box_real_seed2"
+    assert seed_list("0,2,2") == [0, 2]
+    rows = [{"config": "pgo=on", "sequence": sequence_name("box", "none", seed), "R_err_deg": r, "T_err_mm": t,
+             "CD_mm": cd, "R_end_turn_deg": end}
+            for seed, r, t, cd, end in [(0, 0.10, 1.0, 0.4, 0.02), (2, 0.30, 3.0, 0.6, 0.08)]]
+    assert "| gtr pgo=on | none | 0.10 / 1.00 / 0.40 | 0.10 / 1.00 |" in table(rows, ["box"], ["none"], [0])
+    assert "| gtr pgo=on | none | 0.30 / 3.00 / 0.60 | 0.30 / 3.00 |" in table(rows, ["box"], ["none"], [2])
+    assert "| gtr pgo=on | none | 0.20 / 2.00 / 0.50 | 0.20 / 2.00 |" in table(rows, ["box"], ["none"], [0, 2])
+    assert "| pgo=on | 0.05 |" in end_of_turn_table(rows, ["box"], ["none"], [0, 2])
+    assert end_of_turn_table([{**r, "R_end_turn_deg": None} for r in rows], ["box"], ["none"]) == ""
