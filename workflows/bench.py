@@ -16,6 +16,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -132,12 +133,12 @@ def end_of_turn_error(pose_folder: Path, sequence: Path) -> float | None:
     return float(geodesic_deg(aligned[last][:3, :3], seq.gt_poses()[last][:3, :3]))
 
 
-def _matches(rows: list[dict], config: str, name: str, noise: str, seeds: list[int]) -> list[dict]:
+def _matches(rows: list[dict], config: str, name: str, noise: str, seeds: Sequence[int]) -> list[dict]:
     names = {sequence_name(name, noise, seed) for seed in seeds}
     return [r for r in rows if r["config"] == config and r["sequence"] in names]
 
 
-def table(rows: list[dict], objects: list[str], noises: list[str], seeds: list[int] = (0,)) -> str:
+def table(rows: list[dict], objects: list[str], noises: list[str], seeds: Sequence[int] = (0,)) -> str:
     """Markdown: one row per (config, noise), columns R / T / CD per object and the mean; with several
     ``seeds`` every figure is the mean over them."""
     lines = ["| method | noise | " + " | ".join(f"{o} R° / T mm / CD mm" for o in objects) + " | mean R° / T mm |",
@@ -165,7 +166,7 @@ def table(rows: list[dict], objects: list[str], noises: list[str], seeds: list[i
     return "\n".join(lines)
 
 
-def end_of_turn_table(rows: list[dict], objects: list[str], noises: list[str], seeds: list[int] = (0,)) -> str:
+def end_of_turn_table(rows: list[dict], objects: list[str], noises: list[str], seeds: Sequence[int] = (0,)) -> str:
     """Markdown: the rotation error at the end of the turntable phase per config and sequence (mean over
     ``seeds``); empty when no row has it."""
     ends = [r for r in rows if r.get("R_end_turn_deg") is not None]
