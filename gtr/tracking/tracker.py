@@ -267,7 +267,6 @@ class OnlineTracker:
         return max(self.config.velocity_window,
                    self.config.coast_window if self.config.lost_anchor == "unobservable" else 0)
 
-
     def restore(self, keyframes: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
                 recent_poses: list[np.ndarray], lost_streak: int = 0) -> None:
         """Rebuild the state right after the last stored keyframe.
