@@ -106,6 +106,19 @@ class _Problem:
         return cfg.lambda_colour * colour + cfg.lambda_depth * depth + cfg.lambda_alpha * alpha
 
 
+def pose_loss(model: Gaussians, view: View, ob_in_cam: np.ndarray, config: PoseRefineConfig | None = None,
+              level: int | None = None) -> float:
+    """The render-and-compare loss of ``view`` at ``ob_in_cam`` (no gradients), at downscale ``level``
+    (default: the finest level of ``config.levels``); nan when the model covers none of the mask."""
+    config = config or PoseRefineConfig()
+    problem = _Problem(model.detach(), view.downscaled(config.levels[-1] if level is None else level), config)
+    with torch.no_grad():
+        rendered = problem.render(torch.as_tensor(ob_in_cam, dtype=torch.float32))
+        if not bool(problem.compared(rendered).any()):
+            return float("nan")
+        return float(problem.loss(rendered))
+
+
 def refine_pose(model: Gaussians, view: View, init_ob_in_cam: np.ndarray,
                 config: PoseRefineConfig | None = None) -> PoseRefinement:
     """Refine the object-in-camera pose of ``view`` against the frozen ``model`` (object frame).
