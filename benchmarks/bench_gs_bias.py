@@ -23,9 +23,9 @@ from __future__ import annotations
 
 import argparse
 
-import cv2
 import numpy as np
 import torch
+from scipy.ndimage import map_coordinates
 from scipy.spatial.transform import Rotation
 
 from gtr.splat.fit import View
@@ -81,7 +81,7 @@ def point_losses(frames: dict, K: np.ndarray, keyframe: int, target: int, axis: 
         iu = np.clip(np.round(pu).astype(int), 0, grey_t.shape[1] - 1)
         iv = np.clip(np.round(pv).astype(int), 0, grey_t.shape[0] - 1)
         visible = np.abs(depth_t[iv, iu] - p[:, 2]) < 0.003
-        sampled = cv2.remap(grey_t, pu[None], pv[None], cv2.INTER_LINEAR)[0]
+        sampled = map_coordinates(grey_t, [pv, pu], order=1, mode="nearest")
         out.append(float(np.abs(sampled - grey_k)[visible].mean()))
     return out
 
