@@ -28,6 +28,7 @@ import torch
 from scipy.ndimage import map_coordinates
 from scipy.spatial.transform import Rotation
 
+from gtr.geometry import backproject, invert_pose, project, transform_points
 from gtr.splat.fit import View
 from gtr.splat.keyframes import KeyframeSplats, SplatRefineConfig
 from gtr.splat.pose import normalised_grey, pose_loss, refine_pose
@@ -66,18 +67,13 @@ def point_losses(frames: dict, K: np.ndarray, keyframe: int, target: int, axis: 
     """L1 normalised grey of the keyframe's back-projected pixels against the frame at their projections."""
     rgb_k, depth_k, mask_k, pose_k = frames[keyframe]
     rgb_t, depth_t, _, pose_t = frames[target]
-    v, u = np.nonzero(mask_k & (depth_k > 0))
-    z = depth_k[v, u]
-    cam = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], 1)
-    obj = (cam - pose_k[:3, 3]) @ pose_k[:3, :3]
-    grey_k = grey(rgb_k, sigma_px)[v, u]
+    obj = transform_points(invert_pose(pose_k), backproject(depth_k, K, mask_k))
+    grey_k = grey(rgb_k, sigma_px)[mask_k & (depth_k > 0)]  # backproject's row-major pixel order
     grey_t = grey(rgb_t, sigma_px)
     out = []
     for spin in SPINS_DEG:
-        pose = spun(pose_t, axis, spin)
-        p = obj @ pose[:3, :3].T + pose[:3, 3]
-        pu = (K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2]).astype(np.float32)
-        pv = (K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]).astype(np.float32)
+        p = transform_points(spun(pose_t, axis, spin), obj)
+        pu, pv = project(p, K).T
         iu = np.clip(np.round(pu).astype(int), 0, grey_t.shape[1] - 1)
         iv = np.clip(np.round(pv).astype(int), 0, grey_t.shape[0] - 1)
         visible = np.abs(depth_t[iv, iu] - p[:, 2]) < 0.003
