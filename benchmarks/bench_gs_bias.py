@@ -107,14 +107,15 @@ def main() -> None:
         axis /= np.linalg.norm(axis)
         rgb, depth, mask, pose = frames[t]
         view = View.from_numpy(rgb, depth, mask, K, pose)
-        for label, keyframes in [(f"{4 * g}°", [t - g]) for g in GAPS_FRAMES] + [("pool 12/24/36°", [t - 3, t - 6, t - 9])]:
+        cases = [(f"{4 * g}°", [t - g]) for g in GAPS_FRAMES] + [("pool 12/24/36°", [t - 3, t - 6, t - 9])]
+        for label, keyframes in cases:
             config = SplatRefineConfig(mode="gs")
             pool = KeyframeSplats(K, config)
             for k in keyframes:
                 pool.add(k, *frames[k])
             model = pool.model_near(pose)
-            render_min = [argmin_deg([pose_loss(model, view, spun(pose, axis, s), config.pose, level) for s in SPINS_DEG])
-                          for level in (config.pose.levels[-1], 1)]
+            render_min = [argmin_deg([pose_loss(model, view, spun(pose, axis, s), config.pose, level)
+                                      for s in SPINS_DEG]) for level in (config.pose.levels[-1], 1)]
             point = np.mean([argmin_deg(point_losses(frames, K, k, t, axis, config.pose.normalise_sigma_px))
                              for k in keyframes])
             refined = refine_pose(model, view, pose, config.pose).ob_in_cam
