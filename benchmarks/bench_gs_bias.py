@@ -94,8 +94,9 @@ def main() -> None:
     t = args.frame
     print("| object | view gap | render argmin ° (level 2 / full res) | point argmin ° | refined from truth: spin ° |")
     print("|---|---|---|---|---|")
+    lighting = Lighting(ambient=1.0, diffuse=0.0) if args.flat else Lighting()
+    config = SplatRefineConfig(mode="gs")
     for name in args.objects.split(","):
-        lighting = Lighting(ambient=1.0, diffuse=0.0) if args.flat else Lighting()
         renderer = RaycastRenderer(make_object(name, seed=0), K, 640, 480, Wall(np.random.default_rng(1)), lighting)
         frames = {}
         for index in sorted({t - 1, t} | {t - g for g in GAPS_FRAMES}):
@@ -109,7 +110,6 @@ def main() -> None:
         view = View.from_numpy(rgb, depth, mask, K, pose)
         cases = [(f"{4 * g}°", [t - g]) for g in GAPS_FRAMES] + [("pool 12/24/36°", [t - 3, t - 6, t - 9])]
         for label, keyframes in cases:
-            config = SplatRefineConfig(mode="gs")
             pool = KeyframeSplats(K, config)
             for k in keyframes:
                 pool.add(k, *frames[k])

@@ -105,6 +105,12 @@ class _Problem:
         alpha = (render.alpha - self.mask.float()).abs().mean()
         return cfg.lambda_colour * colour + cfg.lambda_depth * depth + cfg.lambda_alpha * alpha
 
+    def evaluate(self, ob_in_cam: np.ndarray) -> tuple[float, int]:
+        """(loss, compared pixels) at a 4x4 pose, without gradients."""
+        with torch.no_grad():
+            rendered = self.render(torch.as_tensor(ob_in_cam, dtype=torch.float32))
+            return float(self.loss(rendered)), int(self.compared(rendered).sum())
+
 
 def pose_loss(model: Gaussians, view: View, ob_in_cam: np.ndarray, config: PoseRefineConfig | None = None,
               level: int | None = None) -> float:
@@ -112,11 +118,8 @@ def pose_loss(model: Gaussians, view: View, ob_in_cam: np.ndarray, config: PoseR
     (default: the finest level of ``config.levels``); nan when the model covers none of the mask."""
     config = config or PoseRefineConfig()
     problem = _Problem(model.detach(), view.downscaled(config.levels[-1] if level is None else level), config)
-    with torch.no_grad():
-        rendered = problem.render(torch.as_tensor(ob_in_cam, dtype=torch.float32))
-        if not bool(problem.compared(rendered).any()):
-            return float("nan")
-        return float(problem.loss(rendered))
+    loss, pixels = problem.evaluate(ob_in_cam)
+    return loss if pixels else float("nan")
 
 
 def refine_pose(model: Gaussians, view: View, init_ob_in_cam: np.ndarray,
@@ -136,9 +139,7 @@ def refine_pose(model: Gaussians, view: View, init_ob_in_cam: np.ndarray,
     assert result is not None
     if len(config.levels) > 1 and result.pixels > 0:
         # The coarse levels may have moved the start: judge the result against the true start, finest level.
-        finest = _Problem(frozen, view.downscaled(config.levels[-1]), config)
-        with torch.no_grad():
-            start_loss = float(finest.loss(finest.render(torch.as_tensor(init_ob_in_cam, dtype=torch.float32))))
+        start_loss, _ = _Problem(frozen, view.downscaled(config.levels[-1]), config).evaluate(init_ob_in_cam)
         if start_loss <= result.loss:
             return PoseRefinement(np.asarray(init_ob_in_cam, np.float64), start_loss, start_loss, total, False,
                                   result.pixels)
