@@ -5,11 +5,12 @@
 A keyframe model is built as the tracker builds it (``KeyframeSplats``: Gaussians from the keyframe's
 RGB-D at its ground-truth pose, 20 Adam steps on its own view) and compared with a later frame of the
 benchmark turntable (4° per frame, noise-free) rotated about the turntable axis by a spin s. Rows per
-view gap between keyframe and frame (0° = the keyframe's own view; "pool" = the tracker's three
-nearest keyframes, 12/24/36° back):
+view gap between keyframe and frame (0° = the keyframe's own view; the tracker compares a new keyframe
+with its one nearest keyframe, about 12° back; "pool of 3" = the three keyframes 12/24/36° back, rendered
+together, as the tracker did with ``neighbours: 3``):
 
-- render argmin: the spin (°) that minimises the render-and-compare loss (``pose_loss``, the tracker's
-  finest level 2, and full resolution); 0 would be unbiased;
+- render argmin: the spin (°) that minimises the render-and-compare loss (``pose_loss``, at half
+  resolution and at full resolution, the tracker's level); 0 would be unbiased;
 - point argmin: the same for a reference without splatting: the keyframe's back-projected pixels,
   projected into the frame and compared with it bilinearly sampled, in the same locally normalised grey
   (L1); it measures what the images themselves favour (shading, texture), not the Gaussians;
@@ -22,6 +23,7 @@ light only, which takes the shading out.
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -92,7 +94,7 @@ def main() -> None:
     K = default_intrinsics()
     poses = TurntableTrajectory().poses(120)
     t = args.frame
-    print("| object | view gap | render argmin ° (level 2 / full res) | point argmin ° | refined from truth: spin ° |")
+    print("| object | view gap | render argmin ° (1/2 / full res) | point argmin ° | refined from truth: spin ° |")
     print("|---|---|---|---|---|")
     lighting = Lighting(ambient=1.0, diffuse=0.0) if args.flat else Lighting()
     config = SplatRefineConfig(mode="gs")
@@ -108,14 +110,14 @@ def main() -> None:
         axis /= np.linalg.norm(axis)
         rgb, depth, mask, pose = frames[t]
         view = View.from_numpy(rgb, depth, mask, K, pose)
-        cases = [(f"{4 * g}°", [t - g]) for g in GAPS_FRAMES] + [("pool 12/24/36°", [t - 3, t - 6, t - 9])]
+        cases = [(f"{4 * g}°", [t - g]) for g in GAPS_FRAMES] + [("pool of 3: 12/24/36°", [t - 3, t - 6, t - 9])]
         for label, keyframes in cases:
-            pool = KeyframeSplats(K, config)
+            pool = KeyframeSplats(K, replace(config, neighbours=len(keyframes)))
             for k in keyframes:
                 pool.add(k, *frames[k])
             model = pool.model_near(pose)
             render_min = [argmin_deg([pose_loss(model, view, spun(pose, axis, s), config.pose, level)
-                                      for s in SPINS_DEG]) for level in (config.pose.levels[-1], 1)]
+                                      for s in SPINS_DEG]) for level in (2, 1)]
             point = np.mean([argmin_deg(point_losses(frames, K, k, t, axis, config.pose.normalise_sigma_px))
                              for k in keyframes])
             refined = refine_pose(model, view, pose, config.pose).ob_in_cam

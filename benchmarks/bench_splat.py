@@ -1,6 +1,6 @@
 """Benchmark: Gaussian rasterizer forward+backward, and render-and-compare pose refinement per keyframe.
 
-    .venv/bin/python benchmarks/bench_splat.py [--repeats 7] [--skip-dense] [--skip-pose]
+    .venv/bin/python benchmarks/bench_splat.py [--repeats 7] [--skip-dense] [--skip-pose] [--skip-raster]
 
 Rasterizer rows: (5k Gaussians, 128x128) and (20k, 256x256), 2 threads, float32, loss = sum of colour,
 depth and alpha; median milliseconds of forward+backward for the compiled kernel, the packed pure-torch
@@ -141,15 +141,18 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--skip-dense", action="store_true")
     parser.add_argument("--skip-pose", action="store_true")
+    parser.add_argument("--skip-raster", action="store_true", help="only the pose-refinement rows")
     args = parser.parse_args()
     torch.set_num_threads(2)
     torch.manual_seed(0)
     from gtr.io.sequence import open_sequence
     from gtr.synth.generate import SynthSpec, generate_sequence
-    with tempfile.TemporaryDirectory() as tmp:
-        seq = open_sequence(generate_sequence(SynthSpec(object="box", frames=2), Path(tmp) / "box", progress=False))
-        frame = (seq.rgb(0), seq.depth_m(0), seq.mask(0), seq.K, seq.gt_pose(0))
-        rasterizer_rows(args.repeats, args.skip_dense, frame)
+    if not args.skip_raster:
+        with tempfile.TemporaryDirectory() as tmp:
+            seq = open_sequence(generate_sequence(SynthSpec(object="box", frames=2), Path(tmp) / "box",
+                                                  progress=False))
+            frame = (seq.rgb(0), seq.depth_m(0), seq.mask(0), seq.K, seq.gt_pose(0))
+            rasterizer_rows(args.repeats, args.skip_dense, frame)
     if not args.skip_pose:
         pose_rows(max(3, args.repeats // 2))
 

@@ -21,13 +21,13 @@ splat:
   complexity_threshold: 0.008    # mean local curvature λ1/(λ1+λ2+λ3) of the keyframe's depth
   stride_px: 2                   # one Gaussian per stride² masked pixels of each keyframe
   fit_iterations: 20             # Adam steps fitting a new keyframe's Gaussians to its own view
-  neighbours: 3                  # earlier keyframes, nearest in orientation, rendered as the frozen model
+  neighbours: 1                  # earlier keyframes, nearest in orientation, rendered as the frozen model
   max_correction_deg: 3.0        # larger changes than these are rejected (flag gs_rejected)
   max_correction_m: 0.01
   render: ${render}               # torch | gsplat (top-level render=)
   pose:
-    levels: [4, 2]               # image pyramid (downscale factors), coarse to fine
-    iterations: [30, 30]         # Adam steps per level at most (early stopping)
+    levels: [1]                  # image pyramid (downscale factors), coarse to fine
+    iterations: [40]             # Adam steps per level at most (early stopping)
     lambda_colour: 1.0           # L1 of locally normalised grey images (shading-robust)
-    lambda_depth: 50.0           # per metre, L1 of rendered depth Σ zαT
-    lambda_alpha: 0.5            # silhouette
+    lambda_depth: 50.0           # per metre, L1 of the expected depth Σ zαT / Σ αT
+    lambda_alpha: 0.0            # silhouette (pulls a partial model toward covering the frame)

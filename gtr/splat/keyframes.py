@@ -28,11 +28,11 @@ class SplatRefineConfig:
     stride_px: int = 2                       # one Gaussian per stride² masked pixels
     fit_iterations: int = 20                 # Adam steps on a new keyframe's own view
     fit_downscale: int = 1
-    neighbours: int = 3                      # earlier keyframes (nearest in orientation) in the frozen model
+    neighbours: int = 1                      # earlier keyframes (nearest in orientation) in the frozen model
     max_correction_deg: float = 3.0          # a larger change than these is rejected
     max_correction_m: float = 0.01
     render: str = "torch"                    # torch | gsplat
-    pose: PoseRefineConfig = field(default_factory=lambda: PoseRefineConfig(levels=(4, 2), iterations=(30, 30)))
+    pose: PoseRefineConfig = field(default_factory=lambda: PoseRefineConfig(levels=(1,), iterations=(40,)))
 
     def __post_init__(self) -> None:
         if self.mode not in REFINE_MODES:

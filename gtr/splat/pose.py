@@ -4,13 +4,18 @@ The pose is T = T0 · Exp(ξ) with ξ a pypose se3 tangent (translation in metre
 rotation in radians about the object origin), so rotation and translation do not trade off through the
 camera's lever arm. Adam, coarse to fine over an image pyramid, minimises
 
-    L = λc L1(N(Î), N(I)) + λd L1(D̂, D) + λa L1(α̂, M)
+    L = λc L1(N_S(Î), N_S(I)) + λd L1(D̂ / α̂, D) + λa L1(α̂, M)
 
-colour and depth over the pixels that both the observation's mask M and the rendered model cover, the
-silhouette over the crop. D̂ = Σ z α T is the same depth the model was fitted to. N is a local
-normalisation of the grey image ((I − μσ) / σσ, σ = ``normalise_sigma_px``): baked-in shading of earlier
-keyframes is smooth, so it does not drag the pose toward the light (measured in DESIGN §6); the SSIM term
-of the fitting loss is left out because its structure part is the same local normalisation.
+colour and depth over the compared support S: the pixels that both the observation's mask M and the
+rendered model cover (α̂ ≥ ``min_coverage``); the silhouette over the crop. D̂ = Σ z α T is the depth the
+model was fitted to, compared as the expected depth D̂ / α̂. N_S is a local normalisation of the grey image
+((I − μ) / σ over a Gaussian window of σ = ``normalise_sigma_px``), with μ and σ taken over S only, the
+same for both images: baked-in shading of earlier keyframes is smooth, so it does not drag the pose toward
+the light (DESIGN §6), and neither the background nor the edge of the model's coverage enters the window.
+(Normalising over the whole crop put an artificial edge wherever a partial model's coverage ends; with the
+unnormalised depth and the silhouette term, those pulled a partial model toward covering more of the
+frame: 1.6° of spin bias on the noise-free can at a 12° view gap, ``benchmarks/bench_gs_bias.py``.)
+The SSIM term of the fitting loss is left out because its structure part is the same local normalisation.
 Early stopping: a level ends after ``patience`` steps without improvement; the best pose seen is kept.
 (A forward-difference Gauss–Newton on the same residuals was tried: it converged to 0.4–1.7° where
 Adam on the L1 loss reaches 0.1–0.2°, because the L2 model of the texture residual is poor.)
@@ -40,7 +45,8 @@ class PoseRefineConfig:
     lr_decay: float = 0.96                 # per step
     lambda_colour: float = 1.0
     lambda_depth: float = 50.0             # per metre
-    lambda_alpha: float = 0.5              # silhouette: rendered coverage against the observed mask
+    lambda_alpha: float = 0.0              # silhouette: rendered coverage against the observed mask (biased
+                                           # for a partial model, which it pulls toward covering the frame)
     normalise_sigma_px: float = 3.0
     min_coverage: float = 0.9              # rendered alpha needed for a pixel to be compared
     patience: int = 8                      # steps without improvement that end a level
@@ -64,15 +70,28 @@ class PoseRefinement:
     pixels: int              # compared pixels at the start
 
 
-def normalised_grey(rgb: torch.Tensor, sigma_px: float) -> torch.Tensor:
-    """Locally normalised grey image [h, w] of an [h, w, 3] image: (I − μσ) / (σσ + ε)."""
+def normalised_grey(rgb: torch.Tensor, sigma_px: float, support: torch.Tensor | None = None) -> torch.Tensor:
+    """Locally normalised grey image [h, w] of an [h, w, 3] image: (I − μ) / (σ + ε), with the local mean
+    and deviation over a Gaussian window of σ = ``sigma_px`` taken over the pixels of ``support`` ([h, w]
+    bool or weights; None: all pixels)."""
     grey = rgb.mean(-1)[None, None]
     size = 2 * int(np.ceil(3 * sigma_px)) + 1
-    blur = kornia.filters.gaussian_blur2d
-    mean = blur(grey, (size, size), (sigma_px, sigma_px), border_type="replicate")
-    centred = grey - mean
-    std = torch.sqrt(blur(centred * centred, (size, size), (sigma_px, sigma_px), border_type="replicate") + 1e-6)
-    return (centred / (std + 0.01))[0, 0]
+
+    def blur(image: torch.Tensor) -> torch.Tensor:
+        return kornia.filters.gaussian_blur2d(image, (size, size), (sigma_px, sigma_px),
+                                              border_type="replicate" if support is None else "constant")
+
+    if support is None:
+        mean = blur(grey)
+        centred = grey - mean
+        variance = blur(centred * centred)
+    else:
+        weight = support.to(grey.dtype)[None, None]
+        total = blur(weight).clamp_min(1e-6)
+        mean = blur(grey * weight) / total
+        centred = grey - mean
+        variance = blur(centred * centred * weight) / total
+    return (centred / (torch.sqrt(variance + 1e-6) + 0.01))[0, 0]
 
 
 def _pose(base: torch.Tensor, xi: torch.Tensor) -> torch.Tensor:
@@ -86,7 +105,7 @@ class _Problem:
         self.model, self.view, self.config = model, view, config
         self.mask = view.cropped(view.mask)
         self.depth = view.cropped(view.depth)
-        self.target = normalised_grey(view.cropped(view.rgb), config.normalise_sigma_px)
+        self.observed_rgb = view.cropped(view.rgb)
 
     def render(self, pose: torch.Tensor) -> Render:
         return render_view(self.model, pose, self.view.K, self.view.crop, self.config.render)
@@ -98,10 +117,11 @@ class _Problem:
         cfg = self.config
         compared = self.compared(render)
         n = compared.sum().clamp_min(1)
-        grey = normalised_grey(render.rgb, cfg.normalise_sigma_px)
-        colour = ((grey - self.target).abs() * compared).sum() / n
+        grey = normalised_grey(render.rgb, cfg.normalise_sigma_px, compared)
+        target = normalised_grey(self.observed_rgb, cfg.normalise_sigma_px, compared)
+        colour = ((grey - target).abs() * compared).sum() / n
         with_depth = compared & (self.depth > 0)
-        depth = ((render.depth - self.depth).abs() * with_depth).sum() / with_depth.sum().clamp_min(1)
+        depth = ((render.expected_depth - self.depth).abs() * with_depth).sum() / with_depth.sum().clamp_min(1)
         alpha = (render.alpha - self.mask.float()).abs().mean()
         return cfg.lambda_colour * colour + cfg.lambda_depth * depth + cfg.lambda_alpha * alpha
 

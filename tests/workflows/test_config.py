@@ -6,6 +6,7 @@ import pytest
 from hydra import compose, initialize_config_module
 from omegaconf import OmegaConf
 
+from gtr.splat.keyframes import SplatRefineConfig
 from workflows.track import tracker_config
 
 
@@ -17,7 +18,10 @@ def test_refine_groups_compose(refine):
                             OmegaConf.to_container(cfg.refine, resolve=True))
     assert config.splat.mode == refine
     assert config.splat.render == "gsplat" and config.splat.pose.render == "gsplat"
-    assert config.splat.pose.levels == (4, 2)
+    defaults = SplatRefineConfig()  # the shipped configs and the code's defaults agree
+    assert (config.splat.neighbours, config.splat.pose.levels, config.splat.pose.iterations,
+            config.splat.pose.lambda_alpha) == (defaults.neighbours, defaults.pose.levels, defaults.pose.iterations,
+                                                defaults.pose.lambda_alpha) == (1, (1,), (40,), 0.0)
 
 
 @pytest.mark.parametrize("pgo, enabled, offline", [("on", True, False), ("off", False, False),
