@@ -36,6 +36,9 @@ class FrameResult:
     flags: int = 0
     timings_ms: dict[str, float] = field(default_factory=dict)
     mask: np.ndarray | None = None
+    # How far the pose can be trusted, in [0, 1]: the share of the frame's masked points within 4 mm of the
+    # fused model at the pose, times 0.6 for a re-localised and 0.3 for a lost (predicted) frame.
+    confidence: float = float("nan")
     # After a loop closure: the pose-graph-corrected pose of every keyframe so far (frame index -> 4x4).
     # Earlier frames are re-expressed relative to their (last preceding) keyframe by the caller.
     corrected_keyframes: dict[int, np.ndarray] = field(default_factory=dict)

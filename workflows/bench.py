@@ -6,6 +6,9 @@ run the open3d odometry baseline, evaluate, and print the paper-style table.
 
 With several seeds (a different print, texture and noise draw per seed) every table is printed per seed
 and then as the mean over the seeds: differences at the noise floor show whether they hold.
+
+``--split dev|heldout`` runs the randomised protocol instead (``workflows/heldout.py``): objects, prints
+and scenes drawn per seed, development and held-out seeds, two baselines, per-class percentiles.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from gtr.metrics.report import model_points
 from gtr.synth.generate import SynthSpec, generate_sequence
 from gtr.synth.objects import PROCEDURAL_OBJECTS
 from gtr.tracking.odometry import OdometryBaseline
+from workflows import heldout
 
 BASELINE = "open3d RGB-D odometry (frame-to-frame)"
 
@@ -50,6 +54,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--no-baseline", action="store_true")
     p.add_argument("--collect-only", action="store_true",
                    help="re-tabulate the runs already under OUT/runs (no generation, no tracking)")
+    heldout.add_arguments(p)
     return p
 
 
@@ -188,6 +193,8 @@ def end_of_turn_table(rows: list[dict], objects: list[str], noises: list[str], s
 def main(argv: list[str]) -> int:
     args = parser().parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.split:
+        return heldout.main(args)
     objects, noises = args.objects.split(","), args.noise.split(",")
     sequences = generate(args)
     rows = collect((args.out / "runs").resolve() if args.collect_only else run_multirun(args, sequences))

@@ -32,6 +32,9 @@ def _parser() -> argparse.ArgumentParser:
     synth.add_argument("--width", type=int, default=640)
     synth.add_argument("--height", type=int, default=480)
     synth.add_argument("--ycb-dir", default="../shared/data/ycb")
+    synth.add_argument("--variety", choices=("classic", "random"), default="classic",
+                       help="random: shape, print, material, light, table and shadows drawn from --seed")
+    synth.add_argument("--occluder", choices=("none", "hand"), default="none")
     synth.add_argument("--out", required=True, type=Path)
     ev = sub.add_parser("eval", help="evaluate a run folder against a sequence with ground truth")
     ev.add_argument("run_dir", type=Path)
@@ -51,7 +54,8 @@ def _subcommand(argv: list[str]) -> int:
         from gtr.synth.generate import SynthSpec, generate_sequence
 
         spec = SynthSpec(object=args.object, frames=args.frames, seed=args.seed, noise=args.noise,
-                         width=args.width, height=args.height, ycb_dir=args.ycb_dir)
+                         width=args.width, height=args.height, ycb_dir=args.ycb_dir, variety=args.variety,
+                         occluder=args.occluder)
         out = generate_sequence(spec, args.out)
         print(f"wrote {spec.frames} frames of {spec.object} (noise={spec.noise}) to {out}")
     elif args.command == "eval":

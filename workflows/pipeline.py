@@ -35,7 +35,8 @@ def synth_spec(cfg: DictConfig) -> SynthSpec:
     s = cfg.synth
     trajectory = TurntableTrajectory(turn_deg=float(s.get("turn_deg", 360.0)), tilt_deg=float(s.get("tilt_deg", 110.0)))
     return SynthSpec(object=str(s.object), frames=int(s.frames), seed=int(s.seed), noise=str(s.noise),
-                     width=int(s.width), height=int(s.height), ycb_dir=cfg.ycb_dir, trajectory=trajectory)
+                     width=int(s.width), height=int(s.height), ycb_dir=cfg.ycb_dir, trajectory=trajectory,
+                     variety=str(s.get("variety", "classic")), occluder=str(s.get("occluder", "none")))
 
 
 def resolve_input(cfg: DictConfig, out_dir: Path) -> Path:

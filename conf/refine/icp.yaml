@@ -8,6 +8,7 @@ icp_min_fitness: 0.3
 icp_max_correction_deg: 8.0
 icp_max_correction_m: 0.02
 photometric_points: 1500
+image_term_low_texture: false
 photometric_blur_px: [3.0, 1.0]
 refine_iterations: 5
 geometric_sigma_m: 0.001

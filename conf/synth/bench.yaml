@@ -7,3 +7,5 @@ width: 640
 height: 480
 turn_deg: 360.0    # turntable yaw over the first 3/4 of the frames
 tilt_deg: 110.0    # then a tilt that shows the bottom
+variety: classic   # classic (fixed print per class) | random (shape, print, light, table, shadows per seed)
+occluder: none     # none | hand (a hand sweeping in front; the masks exclude it)

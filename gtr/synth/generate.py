@@ -13,15 +13,24 @@ from tqdm import tqdm
 from gtr.io.writer import SequenceWriter, frame_name
 from gtr.synth.noise import jitter_mask, noisy_depth, noisy_rgb, to_depth_mm
 from gtr.synth.objects import make_object
-from gtr.synth.render import RaycastRenderer, Wall, default_intrinsics
+from gtr.synth.render import Lighting, RaycastRenderer, Wall, default_intrinsics
+from gtr.synth.scene import OCCLUDERS, HandOccluder, draw_lighting, support_table
 from gtr.synth.trajectory import TurntableTrajectory
+from gtr.synth.variants import make_random_object
 
 NOISE_MODELS = ("none", "real")
+VARIETIES = ("classic", "random")
 
 
 @dataclass
 class SynthSpec:
-    """What to generate. ``object`` is a class name (box, can, bottle, spray, drill, dino) or ycb:NAME."""
+    """What to generate. ``object`` is a class name (box, can, bottle, spray, drill, dino) or ycb:NAME.
+
+    ``variety``: ``classic`` = the fixed per-class object, print and scene (wall only, one light, no
+    shadows); ``random`` = shape, print family, material, light, ambient share, wall and a support table
+    with cast shadows all drawn from ``seed``. ``occluder``: ``none`` or ``hand`` (a hand sweeping in
+    front of the object; the masks exclude it, ``masks_occluder/`` holds its visible pixels).
+    """
 
     object: str = "box"
     frames: int = 120
@@ -30,11 +39,17 @@ class SynthSpec:
     width: int = 640
     height: int = 480
     ycb_dir: str | None = None
+    variety: str = "classic"
+    occluder: str = "none"
     trajectory: TurntableTrajectory = field(default_factory=TurntableTrajectory)
 
     def __post_init__(self) -> None:
         if self.noise not in NOISE_MODELS:
             raise ValueError(f"noise must be one of {NOISE_MODELS}, got {self.noise!r}")
+        if self.variety not in VARIETIES:
+            raise ValueError(f"variety must be one of {VARIETIES}, got {self.variety!r}")
+        if self.occluder not in OCCLUDERS:
+            raise ValueError(f"occluder must be one of {OCCLUDERS}, got {self.occluder!r}")
         if self.frames < 2:
             raise ValueError(f"frames must be at least 2, got {self.frames}")
         if isinstance(self.trajectory, dict):
@@ -45,16 +60,30 @@ def generate_sequence(spec: SynthSpec, out_dir: str | Path, progress: bool = Tru
     """Render ``spec`` into ``out_dir`` (rgb/, depth/, masks/, cam_K.txt, annotated_poses/, gt_mesh.ply)."""
     out_dir = Path(out_dir)
     start = time.perf_counter()
-    obj = make_object(spec.object, seed=spec.seed, ycb_dir=spec.ycb_dir)
     K = default_intrinsics(spec.width, spec.height)
-    wall = Wall(np.random.default_rng(spec.seed + 1))
-    renderer = RaycastRenderer(obj, K, spec.width, spec.height, wall)
     poses = spec.trajectory.poses(spec.frames)
+    scene_rng = np.random.default_rng([spec.seed, 104729])
+    table, occluder, lighting = None, None, Lighting()
+    if spec.variety == "random":
+        obj = make_random_object(spec.object, seed=spec.seed, ycb_dir=spec.ycb_dir)
+        lighting = draw_lighting(scene_rng)
+        wall = Wall(scene_rng, distance_m=float(scene_rng.uniform(0.9, 1.4)))
+        table = support_table(scene_rng, obj.mesh, poses, spec.trajectory.table_in_cam()[:, 2])
+    else:
+        obj = make_object(spec.object, seed=spec.seed, ycb_dir=spec.ycb_dir)
+        wall = Wall(np.random.default_rng(spec.seed + 1))
+    if spec.occluder == "hand":
+        occluder = HandOccluder(scene_rng, poses, float(np.linalg.norm(obj.mesh.extents)) / 2)
+    renderer = RaycastRenderer(obj, K, spec.width, spec.height, wall, lighting, table=table, occluder=occluder)
     noise_rng = np.random.default_rng(spec.seed + 2)
     writer = SequenceWriter(out_dir, K)
+    occluded = []
     for index in tqdm(range(spec.frames), desc=f"synth {spec.object}", disable=not progress, leave=False):
-        frame = renderer.render(poses[index])
+        frame = renderer.render(poses[index], index)
         rgb, depth, mask = frame.rgb, frame.depth, frame.mask
+        if occluder is not None:
+            writer.write_occluder_mask(frame_name(index), frame.occluder)
+            occluded.append(_occluded_share(renderer, poses[index], mask))
         if spec.noise == "real":
             rgb = noisy_rgb(rgb, noise_rng)
             depth = noisy_depth(depth, noise_rng)
@@ -69,8 +98,25 @@ def generate_sequence(spec: SynthSpec, out_dir: str | Path, progress: bool = Tru
         "spec": {k: v for k, v in asdict(spec).items() if k != "trajectory"},
         "trajectory": asdict(spec.trajectory),
         "object": {"appearance": obj.appearance, "geometry": obj.geometry, "axis_symmetric": obj.axis_symmetric,
-                   "extents_m": [float(e) for e in obj.mesh.extents], "faces": int(len(obj.mesh.faces))},
+                   "extents_m": [float(e) for e in obj.mesh.extents], "faces": int(len(obj.mesh.faces)),
+                   "print": obj.print_family, "specular": obj.specular, "shape": obj.shape},
+        "scene": {"towards_light": list(lighting.towards_light), "ambient": lighting.ambient,
+                  "diffuse": lighting.diffuse, "shadows": lighting.shadows, "table": table is not None,
+                  "occluder": spec.occluder,
+                  "occluded_share": {"max": float(np.max(occluded)), "mean": float(np.mean(occluded))}
+                  if occluded else None},
         "seconds": round(time.perf_counter() - start, 3),
     }
     (out_dir / "synth.json").write_text(json.dumps(info, indent=2))
     return out_dir
+
+
+def _occluded_share(renderer: RaycastRenderer, ob_in_cam: np.ndarray, visible: np.ndarray) -> float:
+    """Share of the object's silhouette that the occluder hides in this frame."""
+    rect = renderer.caster.rectangle(ob_in_cam, renderer.K, renderer.width, renderer.height)
+    if rect is None:
+        return 0.0
+    u0, v0, u1, v1 = rect
+    t_hit, _, _ = renderer.caster.cast(ob_in_cam, renderer.rays_cam[v0:v1, u0:u1].reshape(-1, 3))
+    silhouette = int(np.isfinite(t_hit).sum())
+    return 1.0 - float(visible.sum()) / silhouette if silhouette else 0.0

@@ -46,6 +46,10 @@ class SynthObject:
     axis_symmetric: bool
     appearance: str
     geometry: str
+    specular: float = 0.0        # Blinn–Phong lobe strength (0 = matte)
+    shininess: float = 30.0      # ... and exponent
+    print_family: str = "classic"  # the print (``gtr.synth.prints``) or "classic" for the fixed per-class print
+    shape: dict | None = None    # drawn shape parameters (randomised objects)
 
     def vertex_colours(self) -> np.ndarray:
         """[V, 4] uint8 RGBA albedo at the mesh vertices (for the GT mesh file)."""
@@ -231,8 +235,8 @@ def make_dino(rng: np.random.Generator) -> SynthObject:
     return SynthObject("dino", mesh, albedo, False, "low", "high")
 
 
-def make_ycb(name: str, rng: np.random.Generator, data_dir: str | Path) -> SynthObject:
-    """A real scanned YCB mesh with a procedural print keyed on position (its textures are not shipped)."""
+def load_ycb_mesh(name: str, data_dir: str | Path) -> trimesh.Trimesh:
+    """A real scanned YCB mesh (geometry only), centred on its bounding box, metres."""
     path = Path(data_dir) / name / "mesh.obj"
     if not path.is_file():
         raise FileNotFoundError(f"{path}: YCB mesh not found (set synth.ycb_dir to the folder holding {name}/)")
@@ -241,6 +245,12 @@ def make_ycb(name: str, rng: np.random.Generator, data_dir: str | Path) -> Synth
     mesh = trimesh.util.concatenate([trimesh.Trimesh(p["vertices"], p["faces"]) for p in parts])
     mesh.merge_vertices()
     mesh.apply_translation(-mesh.bounds.mean(axis=0))
+    return mesh
+
+
+def make_ycb(name: str, rng: np.random.Generator, data_dir: str | Path) -> SynthObject:
+    """A real scanned YCB mesh with a procedural print keyed on position (its textures are not shipped)."""
+    mesh = load_ycb_mesh(name, data_dir)
     texture = tx.print_texture(TEXTURE_SIZE, rng, n_shapes=80, n_words=20)
 
     def albedo(points: np.ndarray, normals: np.ndarray) -> np.ndarray:

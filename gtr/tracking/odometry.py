@@ -1,4 +1,4 @@
-"""Baseline: open3d's frame-to-frame RGB-D odometry on masked depth, chained (the benchmark's reference row)."""
+"""Baselines: open3d's frame-to-frame RGB-D odometry and point-to-plane ICP on masked depth, chained."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import numpy as np
 import open3d as o3d
 
 from gtr.geometry import canonical_first_pose
+from gtr.tracking.geometry3d import frame_cloud
 
 
 class OdometryBaseline:
@@ -38,4 +39,41 @@ class OdometryBaseline:
                 self.motion = np.asarray(motion)
             self.pose = self.motion @ self.pose
         self.previous = rgbd
+        return self.pose.copy()
+
+
+class IcpBaseline:
+    """Chains open3d point-to-plane ICP between consecutive masked depth clouds (frame t-1 -> t).
+
+    Each step starts from the previous step's motion (constant velocity) and runs coarse to fine
+    (gates 4 and 1.5 voxels); a step with fitness below ``min_fitness`` repeats the last motion.
+    """
+
+    def __init__(self, K: np.ndarray, voxel_m: float = 0.003, min_fitness: float = 0.3):
+        self.K = K
+        self.voxel_m = voxel_m
+        self.min_fitness = min_fitness
+        self.previous: o3d.geometry.PointCloud | None = None
+        self.pose: np.ndarray | None = None
+        self.motion = np.eye(4)
+
+    def step(self, rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        cloud = frame_cloud(depth_m, self.K, mask, self.voxel_m, erode_px=0)
+        if self.previous is None:
+            self.pose = canonical_first_pose(depth_m, self.K, mask)
+        elif len(cloud.points) >= 10 and len(self.previous.points) >= 10:
+            motion = self.motion
+            for gate in (4 * self.voxel_m, 1.5 * self.voxel_m):
+                result = o3d.pipelines.registration.registration_icp(
+                    self.previous, cloud, gate, motion,
+                    o3d.pipelines.registration.TransformationEstimationPointToPlane(),
+                    o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=30))
+                motion = np.asarray(result.transformation)
+            if result.fitness >= self.min_fitness:
+                self.motion = motion
+            self.pose = self.motion @ self.pose
+        else:
+            self.pose = self.motion @ self.pose
+        if len(cloud.points) >= 10:
+            self.previous = cloud
         return self.pose.copy()

@@ -76,6 +76,7 @@ class TrackerConfig:
     photometric_points: int = 1500          # keyframe pixels in the joint photometric + geometric refinement
     photometric_blur_px: tuple[float, ...] = (3.0, 1.0)
     refine_iterations: int = 5              # Levenberg–Marquardt steps per image level
+    image_term_low_texture: bool = False    # keep the photometric term on low-texture frames
     geometric_sigma_m: float = 0.001        # point-to-plane noise of the refinement
     anchor_points_lost: float = 1000.0
     anchor_points: float = 5.0              # weak tie of the refinement to its start (unobservable directions)
@@ -144,6 +145,7 @@ class _Frame:
     flags: int = 0
     timings: dict[str, float] = field(default_factory=dict)
     cloud: o3d.geometry.PointCloud | None = None  # the masked depth as a cloud, once refinement built it
+    confidence: float = float("nan")
     matches: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (kf px, kf depth m, frame px) used
 
 
@@ -182,6 +184,7 @@ class OnlineTracker:
             frame = self._prepare(rgb, depth_m, mask, 0)
             pose = canonical_first_pose(depth_m, self.K, mask)
             kf = self._add_keyframe(index, frame, pose)
+            frame.confidence = 1.0  # the object frame is defined by this frame
             self.history.append(pose)
             return self._result(frame, pose, True, kf.geometric_complexity, start)
 
@@ -224,6 +227,7 @@ class OnlineTracker:
             pose = self.history[-1].copy()
             frame.flags |= FLAG_LOST
         self.corrections = {}
+        frame.confidence = self._confidence(frame, pose)
         if is_keyframe:
             self._add_keyframe(index, frame, pose, complexity)
             if self.config.pgo.enabled:
@@ -456,7 +460,7 @@ class OnlineTracker:
             return pose
         # Low texture: the image term would mostly see shading, which stays put; geometry alone decides.
         # Lost: no texture evidence supports the start, so the image term would only pull toward "still".
-        use_image = not (frame.low_texture or frame.flags & FLAG_LOST)
+        use_image = not (frame.flags & FLAG_LOST) and (cfg.image_term_low_texture or not frame.low_texture)
         photometric = keyframe.photometric if use_image else None
         corners = np.asarray(model.cloud.get_axis_aligned_bounding_box().get_box_points())
         refined = pose
@@ -625,6 +629,15 @@ class OnlineTracker:
         self._coasting = None  # camera-frame velocity of the old poses
         return True
 
+    def _confidence(self, frame: _Frame, pose: np.ndarray) -> float:
+        """Share of the frame's masked points within the finest ICP gate of the fused model at ``pose``,
+        times 0.6 for a re-localised and 0.3 for a lost (predicted) frame (``FrameResult.confidence``)."""
+        if frame.cloud is None:
+            frame.cloud = frame_cloud(frame.depth_m, self.K, frame.mask, self.config.voxel_m)
+        _, _, fitness = associate(np.asarray(frame.cloud.points), self.model, pose, self.config.icp_distances_m[-1])
+        weight = 0.3 if frame.flags & FLAG_LOST else 0.6 if frame.flags & FLAG_RELOCALISED else 1.0
+        return float(fitness * weight)
+
     def _frame_complexity(self, frame: _Frame) -> float:
         """Geometric complexity (mean local curvature) of the frame's masked depth."""
         if frame.cloud is None:
@@ -671,6 +684,7 @@ class OnlineTracker:
         frame.timings["total"] = (time.perf_counter() - start) * 1000
         return FrameResult(ob_in_cam=pose, keyframe=keyframe, appearance_complexity=frame.complexity,
                            geometric_complexity=complexity, flags=frame.flags, timings_ms=dict(frame.timings),
+                           confidence=frame.confidence,
                            mask=frame.mask, corrected_keyframes={i: new for i, (_, new) in self.corrections.items()})
 
 

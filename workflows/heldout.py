@@ -1,0 +1,326 @@
+"""``gtr bench --split dev|heldout``: randomised objects, development and held-out seeds, two baselines.
+
+    gtr bench --split heldout --out runs/heldout [--objects box,can,...] [--noise none,real]
+              [--occluder none,hand] [--width 320 --height 240] [--sweep refine=icp,auto]
+
+Every sequence is drawn with ``variety=random`` (shape, print family, material, light, table and cast
+shadows from the seed). Development seeds (``DEV_SEEDS``) are free to look at and tune on; held-out
+seeds (``HELDOUT_SEEDS``) are for reporting only. Each sequence is tracked in-process with gtr's
+composed Hydra config (the default route unless ``--sweep`` overrides it; the same ``OnlineTracker``
+the tracking actor drives), its keyframes fused into a TSDF mesh, and compared with open3d's
+frame-to-frame RGB-D odometry and point-to-plane ICP on the same frames (each with a TSDF of every
+4th frame for its Chamfer distance). Per class the table gives the median, 90th percentile and worst
+per-sequence mean rotation error, the median translation error and CD, and counts the sequences where
+gtr is more than 1° above the better baseline; ``heldout.png`` plots the per-sequence errors.
+Results per sequence are cached under OUT/cases, so a re-run resumes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import trimesh
+
+from gtr.geometry import invert_pose
+from gtr.io.sequence import Sequence, open_sequence
+from gtr.metrics.pose import evaluate_poses
+from gtr.metrics.report import model_points
+from gtr.metrics.shape import evaluate_shape
+from gtr.recon.tsdf import TsdfConfig, fuse_tsdf
+from gtr.results import FLAG_LOST, FLAG_RELOCALISED
+from gtr.synth.generate import SynthSpec, generate_sequence
+from gtr.tracking.odometry import IcpBaseline, OdometryBaseline
+from gtr.tracking.tracker import OnlineTracker, TrackerConfig
+
+DEV_SEEDS = tuple(range(1000, 1004))        # tune on these
+HELDOUT_SEEDS = tuple(range(2000, 2012))    # report on these, never tune
+SPLITS = {"dev": DEV_SEEDS, "heldout": HELDOUT_SEEDS}
+GTR = "gtr"
+ODOMETRY = "open3d RGB-D odometry"
+ICP = "open3d point-to-plane ICP"
+BASELINES = (ODOMETRY, ICP)
+BASELINE_TSDF_STRIDE = 4
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    noise: str
+    occluder: str
+    seed: int
+
+    @property
+    def folder_name(self) -> str:
+        return f"{self.name.replace(':', '-')}_{self.noise}_{self.occluder}_s{self.seed}"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--split", default=None, help="dev, heldout or dev,heldout: the randomised protocol")
+    p.add_argument("--occluder", default="none", help="none, hand or none,hand (randomised protocol)")
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--max-seeds", type=int, default=None, help="use only the first N seeds of each split")
+
+
+def composed_config(overrides: list[str]) -> TrackerConfig:
+    """The tracker config that ``gtr input=... <overrides>`` would run with."""
+    from hydra import compose, initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+    from omegaconf import OmegaConf
+
+    from workflows.track import tracker_config
+
+    GlobalHydra.instance().clear()
+    with initialize_config_module(config_module="conf", version_base=None):
+        cfg = compose(config_name="config", overrides=["input=none", *overrides])
+    plain = {k: dict(OmegaConf.to_container(cfg[k], resolve=True)) for k in ("tracker", "refine", "pgo")}
+    return tracker_config(plain["tracker"], plain["refine"], plain["pgo"])
+
+
+def sweep_configs(sweeps: list[str]) -> list[tuple[str, list[str]]]:
+    """(label, overrides) for the cartesian product of ``key=a,b`` sweeps; the defaults when none."""
+    if not sweeps:
+        return [("defaults", [])]
+    axes = []
+    for sweep in sweeps:
+        key, values = sweep.split("=", 1)
+        axes.append([f"{key}={v}" for v in values.split(",")])
+    return [(" ".join(combo), list(combo)) for combo in itertools.product(*axes)]
+
+
+def track_sequence(seq: Sequence, config: TrackerConfig) -> dict:
+    """Run the online tracker over ``seq``; poses [N, 4, 4], flags, keyframes, masks used, frames/s."""
+    tracker = OnlineTracker(seq.K, config)
+    poses, flags, keyframes, masks, confidence = [], [], [], [], []
+    start = time.perf_counter()
+    for i in range(len(seq)):
+        result = tracker.step(seq.rgb(i), seq.depth_m(i), seq.mask(i), index=i)
+        poses.append(result.ob_in_cam)
+        flags.append(result.flags)
+        masks.append(result.mask)
+        confidence.append(result.confidence)
+        if result.keyframe:
+            keyframes.append(i)
+        if result.corrected_keyframes:  # a loop closed: re-express earlier frames on their keyframes
+            poses = _reexpress(poses, keyframes, result.corrected_keyframes)
+    corrected = tracker.finish()
+    if corrected:
+        poses = _reexpress(poses, keyframes, corrected)
+    seconds = time.perf_counter() - start
+    return {"poses": np.stack(poses), "flags": np.asarray(flags), "keyframes": keyframes, "masks": masks,
+            "confidence": np.asarray(confidence), "fps": len(seq) / seconds}
+
+
+def _reexpress(poses: list[np.ndarray], keyframes: list[int], corrected: dict[int, np.ndarray]) -> list[np.ndarray]:
+    from gtr.pgo.loop import reexpress_poses
+
+    stacked = np.stack(poses)
+    return list(reexpress_poses(stacked, np.isin(np.arange(len(stacked)), keyframes), corrected))
+
+
+def _mesh_metrics(seq: Sequence, frames: list[int], poses: np.ndarray, masks, gt_mesh) -> dict:
+    items = [(seq.rgb(i), seq.depth_m(i), masks[i] if masks is not None else seq.mask(i), poses[i]) for i in frames]
+    mesh = fuse_tsdf(items, seq.K, TsdfConfig())
+    if len(mesh.faces) == 0 or gt_mesh is None:
+        return {"CD_mm": None, "F_score": None}
+    gt = seq.gt_poses()
+    mesh.apply_transform(invert_pose(gt[0]) @ poses[0])
+    return evaluate_shape(mesh, gt_mesh).summary()
+
+
+def evaluate_case(seq: Sequence, poses: np.ndarray, frames: list[int], masks=None) -> dict:
+    gt_mesh = trimesh.load(seq.gt_mesh_path, force="mesh") if seq.gt_mesh_path else None
+    metrics = evaluate_poses(poses, seq.gt_poses(), model_points(seq, gt_mesh))
+    row = {k: v for k, v in metrics.summary().items() if k in ("R_err_deg", "T_err_mm", "ADD_auc", "ADDS_auc")}
+    row["R_per_frame"] = [round(float(e), 4) for e in metrics.per_frame["R_err_deg"]]
+    row.update({k: v for k, v in _mesh_metrics(seq, frames, poses, masks, gt_mesh).items()
+                if k in ("CD_mm", "F_score")})
+    return row
+
+
+def run_case(case: Case, args, configs: list[tuple[str, list[str]]], baselines: bool) -> list[dict]:
+    """Generate (once) and evaluate one sequence: gtr per config and the two baselines (cached)."""
+    data = args.out / "data" / case.folder_name
+    if not (data / "synth.json").is_file():
+        generate_sequence(SynthSpec(object=case.name, frames=args.frames, noise=case.noise, seed=case.seed,
+                                    width=args.width, height=args.height, variety="random",
+                                    occluder=case.occluder, ycb_dir=args.ycb_dir), data, progress=False)
+    seq = None
+    info = json.loads((data / "synth.json").read_text())
+    rows = []
+    methods = [(f"{GTR} {label}" if label != "defaults" else GTR, overrides) for label, overrides in configs]
+    if baselines:
+        methods += [(b, None) for b in BASELINES]
+    for method, overrides in methods:
+        cache = args.out / "cases" / f"{case.folder_name}__{method.replace(' ', '_').replace('=', '-')}.json"
+        if cache.is_file():
+            rows.append(json.loads(cache.read_text()))
+            continue
+        seq = seq or open_sequence(data, check_images=False)
+        start = time.perf_counter()
+        if overrides is None:
+            baseline = (OdometryBaseline(seq.K, seq.width, seq.height) if method == ODOMETRY else IcpBaseline(seq.K))
+            poses = np.stack([baseline.step(seq.rgb(i), seq.depth_m(i), seq.mask(i)) for i in range(len(seq))])
+            fps = len(seq) / (time.perf_counter() - start)
+            row = evaluate_case(seq, poses, list(range(0, len(seq), BASELINE_TSDF_STRIDE)))
+            extra = {}
+        else:
+            tracked = track_sequence(seq, composed_config(overrides))
+            fps = tracked["fps"]
+            row = evaluate_case(seq, tracked["poses"], tracked["keyframes"], tracked["masks"])
+            flags = tracked["flags"]
+            extra = {"lost": int(np.count_nonzero(flags & FLAG_LOST)),
+                     "relocalised": int(np.count_nonzero(flags & FLAG_RELOCALISED)),
+                     "keyframes": len(tracked["keyframes"]),
+                     "confidence_median": float(np.median(tracked["confidence"]))}
+        row.update({"method": method, "sequence": case.folder_name, "object": case.name, "noise": case.noise,
+                    "occluder": case.occluder, "seed": case.seed, "print": info["object"]["print"],
+                    "fps": fps, **extra})
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        cache.write_text(json.dumps(row, default=float))
+        rows.append(row)
+    return rows
+
+
+def _stats(values: list[float]) -> tuple[float, float, float]:
+    a = np.asarray(values, np.float64)
+    return float(np.median(a)), float(np.percentile(a, 90)), float(a.max())
+
+
+def _fmt(value: float | None) -> str:
+    return "–" if value is None or not np.isfinite(value) else f"{value:.2f}"
+
+
+def split_table(rows: list[dict], split: str, objects: list[str], noises: list[str], occluders: list[str]) -> str:
+    """Markdown per (noise, occluder, class): per-method median / p90 / worst R, median T and CD; the count
+    of sequences where a gtr method is > 1° above the better baseline."""
+    lines = [f"| split | noise | occluder | class | method | n | R° median | R° p90 | R° worst | T mm median | "
+             "CD mm median | > best baseline + 1° |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    for noise, occluder, name in itertools.product(noises, occluders, objects):
+        chosen = [r for r in rows if r["noise"] == noise and r["occluder"] == occluder and r["object"] == name]
+        best = {}
+        for r in chosen:
+            if r["method"] in BASELINES:
+                best[r["sequence"]] = min(best.get(r["sequence"], np.inf), r["R_err_deg"])
+        for method in methods:
+            mine = [r for r in chosen if r["method"] == method]
+            if not mine:
+                continue
+            median, p90, worst = _stats([r["R_err_deg"] for r in mine])
+            t_median = float(np.median([r["T_err_mm"] for r in mine]))
+            cds = [r["CD_mm"] for r in mine if r.get("CD_mm") is not None]
+            cd = float(np.median(cds)) if cds else None
+            if method in BASELINES:
+                over = ""
+            else:
+                worse = [r["sequence"] for r in mine if r["sequence"] in best and r["R_err_deg"] > best[r["sequence"]] + 1.0]
+                over = f"{len(worse)} of {len(mine)}"
+            lines.append(f"| {split} | {noise} | {occluder} | {name} | {method} | {len(mine)} | {median:.2f} | "
+                         f"{p90:.2f} | {worst:.2f} | {t_median:.2f} | {_fmt(cd)} | {over} |")
+    return "\n".join(lines)
+
+
+def gap_table(rows_by_split: dict[str, list[dict]], objects: list[str], noises: list[str], occluders: list[str]) -> str:
+    """Median rotation error of each gtr method, development seeds beside held-out seeds."""
+    splits = list(rows_by_split)
+    methods = [m for m in dict.fromkeys(r["method"] for rows in rows_by_split.values() for r in rows) if m not in BASELINES]
+    lines = ["| noise | occluder | class | method | " + " | ".join(f"{s} R° median (n)" for s in splits) + " |",
+             "|---|---|---|---|" + "---|" * len(splits)]
+    for noise, occluder, name, method in itertools.product(noises, occluders, objects, methods):
+        cells = []
+        for split in splits:
+            mine = [r["R_err_deg"] for r in rows_by_split[split] if r["noise"] == noise and r["occluder"] == occluder
+                    and r["object"] == name and r["method"] == method]
+            cells.append(f"{np.median(mine):.2f} ({len(mine)})" if mine else "–")
+        lines.append(f"| {noise} | {occluder} | {name} | {method} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def plot(rows: list[dict], objects: list[str], path: Path, title: str) -> None:
+    """Per-sequence mean rotation error per class and method (log scale), one dot per sequence."""
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    colours = [(200, 60, 20), (40, 140, 40), (30, 30, 200), (150, 0, 150), (0, 150, 150)]
+    groups = [(n, o) for n in dict.fromkeys(r["noise"] for r in rows) for o in dict.fromkeys(r["occluder"] for r in rows)]
+    col_w, height, left, top = 60 * len(methods), 360, 70, 50
+    width = left + col_w * len(objects) * len(groups) + 20
+    image = np.full((top + height + 90, width, 3), 255, np.uint8)
+    lo, hi = -2.0, np.log10(180.0)
+
+    def y_of(value: float) -> int:
+        return int(top + height - (np.clip(np.log10(max(value, 1e-2)), lo, hi) - lo) / (hi - lo) * height)
+
+    for tick in (0.01, 0.1, 1, 10, 100):
+        y = y_of(tick)
+        cv2.line(image, (left, y), (width - 20, y), (220, 220, 220), 1)
+        cv2.putText(image, f"{tick:g}", (8, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(image, title + "  (mean rotation error per sequence, deg, log)", (left, 20),
+                cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    x0 = left
+    for noise, occluder in groups:
+        for name in objects:
+            for k, method in enumerate(methods):
+                values = [r["R_err_deg"] for r in rows if r["object"] == name and r["method"] == method
+                          and r["noise"] == noise and r["occluder"] == occluder]
+                cx = x0 + 30 + 60 * k
+                for j, value in enumerate(sorted(values)):
+                    cv2.circle(image, (cx - 12 + (j % 5) * 6, y_of(value)), 3, colours[k % len(colours)], -1, cv2.LINE_AA)
+                if values:
+                    y = y_of(float(np.median(values)))
+                    cv2.line(image, (cx - 16, y), (cx + 16, y), (0, 0, 0), 2)
+            cv2.putText(image, name, (x0 + 8, top + height + 18), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+            cv2.putText(image, f"{noise}/{occluder}", (x0 + 8, top + height + 34), cv2.FONT_HERSHEY_SIMPLEX, 0.35,
+                        (80, 80, 80), 1, cv2.LINE_AA)
+            x0 += col_w
+            cv2.line(image, (x0, top), (x0, top + height), (180, 180, 180), 1)
+    for k, method in enumerate(methods):
+        cv2.circle(image, (left + 10 + 260 * k, top + height + 60), 5, colours[k % len(colours)], -1)
+        cv2.putText(image, method, (left + 20 + 260 * k, top + height + 65), cv2.FONT_HERSHEY_SIMPLEX, 0.4,
+                    (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.imwrite(str(path), image)
+
+
+def main(args) -> int:
+    """Run the randomised protocol for ``args.split``; prints and writes OUT/heldout.md, .json, .png."""
+    splits = args.split.split(",")
+    for split in splits:
+        if split not in SPLITS:
+            raise SystemExit(f"gtr bench: error: --split must be dev, heldout or both. Got {split!r}")
+    objects, noises, occluders = args.objects.split(","), args.noise.split(","), args.occluder.split(",")
+    configs = sweep_configs(args.sweep)
+    rows_by_split: dict[str, list[dict]] = {}
+    for split in splits:
+        seeds = SPLITS[split][: args.max_seeds] if args.max_seeds else SPLITS[split]
+        rows = []
+        for case in (Case(n, z, o, s) for z in noises for o in occluders for n in objects for s in seeds):
+            rows += run_case(case, args, configs, baselines=not args.no_baseline)
+            last = [r for r in rows if r["sequence"] == case.folder_name]
+            print(f"{split} {case.folder_name}: " + ", ".join(f"{r['method']} {r['R_err_deg']:.2f}°" for r in last),
+                  flush=True)
+        rows_by_split[split] = rows
+    parts = []
+    for split, rows in rows_by_split.items():
+        seeds = sorted({r["seed"] for r in rows})
+        parts.append(f"Split {split}, seeds {seeds[0]}–{seeds[-1]} ({len(seeds)} per class), {args.frames} frames "
+                     f"{args.width}x{args.height}\n\n" + split_table(rows, split, objects, noises, occluders))
+        plot(rows, objects, args.out / f"{split}.png", f"{split} seeds")
+    if len(rows_by_split) > 1:
+        parts.append("Development vs held-out, median rotation error\n\n"
+                     + gap_table(rows_by_split, objects, noises, occluders))
+    gtr_rows = [r for rows in rows_by_split.values() for r in rows if r["method"] not in BASELINES]
+    if gtr_rows:
+        parts.append("Tracking speed (frames/s, median over the sequences): " + ", ".join(
+            f"{m} {np.median([r['fps'] for r in gtr_rows if r['method'] == m]):.1f}"
+            for m in dict.fromkeys(r["method"] for r in gtr_rows)))
+    report = "\n\n".join(parts)
+    print(report)
+    (args.out / "heldout.md").write_text(report + "\n")
+    (args.out / "heldout.json").write_text(json.dumps(rows_by_split, default=float))
+    return 0
