@@ -15,6 +15,7 @@ produced and a killed run loses at most the frame in flight):
       results/keyframe        [N] bool
       results/appearance_complexity, results/geometric_complexity   [N] float32 (NaN = not measured)
       results/flags           [N] int32 bit field (gtr.results.FLAG_*)
+      results/confidence      [N] float32 in [0, 1] (FrameResult.confidence; created on first use)
       results/mask            [N, H, W] uint8: the mask the tracker used (given or propagated)
       results/timings_ms/<stage>  [N] float32, created on first use
       progress/<stage>        [N] bool: the resume markers, written last for each frame
@@ -197,6 +198,9 @@ class RunStore:
         results["appearance_complexity"][index] = result.appearance_complexity
         results["geometric_complexity"][index] = result.geometric_complexity
         results["flags"][index] = int(result.flags)
+        if "confidence" not in results:  # stores written before confidence existed get it on first use
+            results.create_array("confidence", shape=(self.n_frames,), chunks=(1,), dtype="float32", fill_value=np.nan)
+        results["confidence"][index] = result.confidence
         if result.mask is not None:
             results["mask"][index] = result.mask.astype(np.uint8)
         timings = results["timings_ms"]
@@ -218,6 +222,7 @@ class RunStore:
             appearance_complexity=float(results["appearance_complexity"][index]),
             geometric_complexity=float(results["geometric_complexity"][index]),
             flags=int(results["flags"][index]),
+            confidence=float(results["confidence"][index]) if "confidence" in results else float("nan"),
             timings_ms={name: float(timings[name][index]) for name, _ in timings.arrays()},
             mask=np.asarray(results["mask"][index]).astype(bool),
         )

@@ -67,6 +67,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--max-seeds", type=int, default=None, help="use only the first N seeds of each split")
+    p.add_argument("--variant", action="append", default=[],
+                   help="one more gtr config to run beside the defaults: space-separated overrides (repeatable)")
 
 
 def composed_config(overrides: list[str]) -> TrackerConfig:
@@ -294,7 +296,7 @@ def main(args) -> int:
         if split not in SPLITS:
             raise SystemExit(f"gtr bench: error: --split must be dev, heldout or both. Got {split!r}")
     objects, noises, occluders = args.objects.split(","), args.noise.split(","), args.occluder.split(",")
-    configs = sweep_configs(args.sweep)
+    configs = sweep_configs(args.sweep) + [(v, v.split()) for v in args.variant]
     rows_by_split: dict[str, list[dict]] = {}
     for split in splits:
         seeds = SPLITS[split][: args.max_seeds] if args.max_seeds else SPLITS[split]

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from gtr.metrics.report import write_pose_folder
-from gtr.results import flag_names
+from gtr.results import FLAG_NAMES, flag_names
 from storage.store import RunStore
 
 
@@ -26,6 +26,30 @@ def write_pose_outputs(store_path: str, out_dir: str) -> dict:
     for value in flags:
         for name in flag_names(int(value)):
             counts[name] = counts.get(name, 0) + 1
+    write_frame_table(out / "frames.csv", store)
     timings = store.group["results/timings_ms"]
     per_stage = {name: float(np.nanmedian(timings[name][...])) for name, _ in timings.arrays()}
     return {"keyframes": int(len(keyframes)), "flags": counts, "median_ms": per_stage}
+
+
+def write_frame_table(path: Path, store: RunStore) -> None:
+    """``frames.csv``: one row per frame — id, keyframe, confidence, the flags as 0/1 columns, and the
+    appearance and geometric complexity — so a trustworthy pose can be told from a guess."""
+    results = store.group["results"]
+    keyframe = np.asarray(results["keyframe"][...]).astype(bool)
+    flags = np.asarray(results["flags"][...]).astype(int)
+    n = len(flags)
+    confidence = np.asarray(results["confidence"][...]) if "confidence" in results else np.full(n, np.nan)
+    appearance = np.asarray(results["appearance_complexity"][...])
+    geometric = np.asarray(results["geometric_complexity"][...])
+    names = list(FLAG_NAMES.values())
+    lines = [",".join(["frame", "keyframe", "confidence", *names, "appearance_complexity", "geometric_complexity"])]
+    for i, frame_id in enumerate(store.frame_ids):
+        bits = [str(int(bool(flags[i] & bit))) for bit in FLAG_NAMES]
+        lines.append(",".join([frame_id, str(int(keyframe[i])), _number(confidence[i]), *bits,
+                               _number(appearance[i]), _number(geometric[i])]))
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _number(value: float) -> str:
+    return "" if not np.isfinite(value) else f"{value:.4f}"

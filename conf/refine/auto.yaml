@@ -9,6 +9,15 @@ icp_max_correction_deg: 8.0
 icp_max_correction_m: 0.02
 photometric_points: 1500
 image_term_low_texture: false
+static_appearance_tol: 0.0
+spin_scan_deg: 0.0
+spin_scan_step_deg: 0.5
+spin_scan_min_gain: 0.1
+spin_scan_min_distinct: 0.3
+spin_scan_min_samples: 30
+verify_geometry: false
+verify_fitness_margin: 0.05
+verify_rmse_ratio: 0.8
 photometric_blur_px: [3.0, 1.0]
 refine_iterations: 5
 geometric_sigma_m: 0.001

@@ -65,7 +65,11 @@ def generate_sequence(spec: SynthSpec, out_dir: str | Path, progress: bool = Tru
     scene_rng = np.random.default_rng([spec.seed, 104729])
     table, occluder, lighting = None, None, Lighting()
     if spec.variety == "random":
-        obj = make_random_object(spec.object, seed=spec.seed, ycb_dir=spec.ycb_dir)
+        # The cylinder angle (turns, as tx.cylindrical_uv) of the side that faces the camera at frame 0.
+        towards_camera = -poses[0][:3, :3].T @ poses[0][:3, 3]
+        facing_u = float(np.arctan2(towards_camera[1], towards_camera[0]) / (2 * np.pi) + 0.5)
+        obj = make_random_object(spec.object, seed=spec.seed, ycb_dir=spec.ycb_dir,
+                                 footprint_m=spec.trajectory.distance_m / K[0, 0], facing_u=facing_u)
         lighting = draw_lighting(scene_rng)
         wall = Wall(scene_rng, distance_m=float(scene_rng.uniform(0.9, 1.4)))
         table = support_table(scene_rng, obj.mesh, poses, spec.trajectory.table_in_cam()[:, 2])

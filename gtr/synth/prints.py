@@ -34,10 +34,12 @@ def _contrast(rgb: np.ndarray, rng: np.random.Generator, dark: bool) -> tuple[in
     return _colour8(hue * 0.25 if dark else 0.75 + 0.25 * hue)
 
 
-def _logo(tex: np.ndarray, rng: np.random.Generator, scale: float) -> None:
-    """A small logo patch: a filled ellipse or rounded box with a short word on it."""
+def _logo(tex: np.ndarray, rng: np.random.Generator, scale: float, centre_u: float | None = None) -> None:
+    """A small logo patch: a filled ellipse with a short word on it, at ``centre_u`` (texture periods) or
+    anywhere."""
     size = tex.shape[0]
-    cx, cy = int(rng.integers(size // 8, size * 7 // 8)), int(rng.integers(size // 4, size * 3 // 4))
+    cx = int(centre_u * size) if centre_u is not None else int(rng.integers(size // 8, size * 7 // 8))
+    cy = int(rng.integers(size // 4, size * 3 // 4))
     rx, ry = int(size * scale), int(size * scale * rng.uniform(0.4, 0.8))
     cv2.ellipse(tex, (cx, cy), (rx, ry), 0.0, 0, 360, _colour8(tx._random_colour(rng)), -1, cv2.LINE_AA)
     word = tx._WORDS[int(rng.integers(len(tx._WORDS)))]
@@ -72,9 +74,10 @@ def sparse_marks(size: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def stripes(size: int, rng: np.random.Generator) -> np.ndarray:
-    """Horizontal bands and rims (rotation-invariant on a cylinder) with one logo patch."""
+    """Horizontal bands and rims (rotation-invariant on a cylinder) with one logo patch at u = 0.5 (the only
+    mark that breaks a cylinder's symmetry; objects put u = 0.5 in view at the first frame)."""
     tex = np.ascontiguousarray((tx.stripes_texture(size, rng, int(rng.integers(4, 10))) * 255).astype(np.uint8))
-    _logo(tex, rng, scale=rng.uniform(0.06, 0.12))
+    _logo(tex, rng, scale=rng.uniform(0.06, 0.12), centre_u=0.5)
     return tex.astype(np.float32) / 255.0
 
 
@@ -102,11 +105,11 @@ def busy(size: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def plain(size: int, rng: np.random.Generator) -> np.ndarray:
-    """Nearly plain: one colour, a faint mottle and one small mark (so a can's spin stays observable)."""
+    """Nearly plain: one colour, a faint mottle and one small mark."""
     base = np.asarray(tx._random_colour(rng, saturated=bool(rng.random() < 0.5)), np.float32)
     mottle = 0.93 + 0.07 * tx.smooth_noise(size, rng, size / 8)
     tex = np.ascontiguousarray((np.clip(base * mottle, 0, 1) * 255).astype(np.uint8))
-    _logo(tex, rng, scale=rng.uniform(0.025, 0.045))
+    _logo(tex, rng, scale=rng.uniform(0.025, 0.045), centre_u=0.5)
     return tex.astype(np.float32) / 255.0
 
 

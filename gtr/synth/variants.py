@@ -13,6 +13,7 @@ import math
 import zlib
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from gtr.geometry import rotation_about
@@ -21,8 +22,11 @@ from gtr.synth import textures as tx
 from gtr.synth.prints import PRINT_FAMILIES, draw_print
 
 TEXTURE_SIZE = 1024
-# Toys are plain by class; the other classes draw any family.
-_FAMILY_WEIGHTS = {"dino": {"plain": 0.6, "sparse_marks": 0.4}}
+# Toys are plain by class. An axis-symmetric object with nothing printed has an unobservable spin (no
+# tracker can see it turn), so cans and bottles draw every family but plain; the other classes draw any.
+_SYMMETRIC_FAMILIES = {"sparse_marks": 1.0, "stripes": 1.0, "text": 1.0, "busy": 1.0}
+_FAMILY_WEIGHTS = {"dino": {"plain": 0.6, "sparse_marks": 0.4}, "can": _SYMMETRIC_FAMILIES,
+                   "bottle": _SYMMETRIC_FAMILIES, "TomatoSoupCan": _SYMMETRIC_FAMILIES}
 
 
 def _family(name: str, rng: np.random.Generator) -> str:
@@ -40,10 +44,32 @@ def _material(rng: np.random.Generator) -> tuple[float, float]:
     return float(rng.uniform(0.2, 0.5)), float(rng.uniform(15.0, 60.0))
 
 
-def _cylinder_albedo(texture: np.ndarray, z0: float, z1: float, cap_colour, body_colour, label: tuple[float, float]):
-    """Cylindrical label between heights label[0]..label[1] (u = angle), flat caps and body elsewhere."""
+def prefilter(texture: np.ndarray, period_u_m: float, period_v_m: float, footprint_m: float | None) -> np.ndarray:
+    """The texture blurred to the camera's pixel footprint (``footprint_m`` metres per pixel on the object),
+    as a camera's pixel integrates the print: without it, thin marks alias into dashed patterns fixed
+    to the pixel grid — appearance that does not move with the object. None = unfiltered."""
+    if not footprint_m:
+        return texture
+    size_v, size_u = texture.shape[:2]
+    sigma_u = 0.5 * footprint_m / (period_u_m / size_u)
+    sigma_v = 0.5 * footprint_m / (period_v_m / size_v)
+    if max(sigma_u, sigma_v) < 0.3:
+        return texture
+    pad_v, pad_u = int(np.ceil(3 * sigma_v)) + 1, int(np.ceil(3 * sigma_u)) + 1
+    padded = np.pad(texture, ((pad_v, pad_v), (pad_u, pad_u), (0, 0)), mode="wrap")  # the print tiles
+    blurred = cv2.GaussianBlur(padded, (0, 0), sigmaX=max(sigma_u, 0.01), sigmaY=max(sigma_v, 0.01))
+    return np.ascontiguousarray(blurred[pad_v:pad_v + size_v, pad_u:pad_u + size_u])
+
+
+def _cylinder_albedo(texture: np.ndarray, radius: float, cap_colour, body_colour, label: tuple[float, float],
+                     footprint_m: float | None, u_offset: float):
+    """Cylindrical label between heights label[0]..label[1] (u = angle + ``u_offset``), flat caps and body
+    elsewhere."""
+    texture = prefilter(texture, 2 * np.pi * radius, label[1] - label[0], footprint_m)
+
     def albedo(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
         u, _ = tx.cylindrical_uv(points, 1.0)
+        u = u + u_offset
         v = (points[:, 2] - label[0]) / (label[1] - label[0])
         colour = np.empty((len(points), 3), np.float32)
         colour[:] = body_colour
@@ -55,21 +81,25 @@ def _cylinder_albedo(texture: np.ndarray, z0: float, z1: float, cap_colour, body
     return albedo
 
 
-def _planar_albedo(texture: np.ndarray, period_m: float):
+def _planar_albedo(texture: np.ndarray, period_m: float, footprint_m: float | None):
+    texture = prefilter(texture, period_m, period_m, footprint_m)
+
     def albedo(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
         u, v = tx.planar_uv(points, normals, metres_per_period=period_m)
         return tx.sample(texture, u, v)
     return albedo
 
 
-def random_box(rng: np.random.Generator, texture: np.ndarray) -> tuple:
+def random_box(rng: np.random.Generator, texture: np.ndarray, footprint_m: float | None,
+               u_offset: float = 0.0) -> tuple:
     extents = (rng.uniform(0.07, 0.2), rng.uniform(0.04, 0.1), rng.uniform(0.1, 0.25))
     mesh = ob.trimesh.creation.box(extents=extents)
     shape = {"extents_m": [round(float(e), 4) for e in extents]}
-    return mesh, _planar_albedo(texture, 1.2 * max(extents)), False, "low", shape
+    return mesh, _planar_albedo(texture, 1.2 * max(extents), footprint_m), False, "low", shape
 
 
-def random_can(rng: np.random.Generator, texture: np.ndarray) -> tuple:
+def random_can(rng: np.random.Generator, texture: np.ndarray, footprint_m: float | None,
+               u_offset: float = 0.0) -> tuple:
     r, hh = rng.uniform(0.026, 0.045), rng.uniform(0.035, 0.07)
     rim = rng.uniform(0.002, 0.004)
     profile = [(0.0, -hh), (r - rim, -hh), (r + 0.0005, -hh + 0.4 * rim), (r + 0.0005, -hh + 1.5 * rim),
@@ -77,11 +107,12 @@ def random_can(rng: np.random.Generator, texture: np.ndarray) -> tuple:
                (r + 0.0005, hh - 0.4 * rim), (r - rim, hh), (0.0, hh)]
     mesh = ob._to_trimesh(ob._revolved(profile))
     metal = (0.78, 0.78, 0.8)
-    albedo = _cylinder_albedo(texture, -hh, hh, metal, metal, (-hh + 2 * rim, hh - 2 * rim))
+    albedo = _cylinder_albedo(texture, r, metal, metal, (-hh + 2 * rim, hh - 2 * rim), footprint_m, u_offset)
     return mesh, albedo, True, "low", {"radius_m": round(float(r), 4), "height_m": round(float(2 * hh), 4)}
 
 
-def random_bottle(rng: np.random.Generator, texture: np.ndarray) -> tuple:
+def random_bottle(rng: np.random.Generator, texture: np.ndarray, footprint_m: float | None,
+                  u_offset: float = 0.0) -> tuple:
     r, height = rng.uniform(0.028, 0.045), rng.uniform(0.15, 0.26)
     neck, shoulder = rng.uniform(0.011, 0.018), rng.uniform(0.55, 0.72)
     z0, z1 = -height / 2, height / 2
@@ -94,7 +125,7 @@ def random_bottle(rng: np.random.Generator, texture: np.ndarray) -> tuple:
     label = (z0 + 0.04 * height - offset, zs - 0.03 * height - offset)
     body = tx._random_colour(rng)
     cap = tx._random_colour(rng)
-    inner = _cylinder_albedo(texture, z0, z1, body, body, label)
+    inner = _cylinder_albedo(texture, r, body, body, label, footprint_m, u_offset)
     cap_from = z1 - 0.08 * height - offset
 
     def albedo(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
@@ -106,7 +137,8 @@ def random_bottle(rng: np.random.Generator, texture: np.ndarray) -> tuple:
                                        "neck_m": round(float(neck), 4)}
 
 
-def random_spray(rng: np.random.Generator, texture: np.ndarray) -> tuple:
+def random_spray(rng: np.random.Generator, texture: np.ndarray, footprint_m: float | None,
+                 u_offset: float = 0.0) -> tuple:
     r, height = rng.uniform(0.022, 0.035), rng.uniform(0.14, 0.22)
     z0, z1 = -height / 2, height / 2
     zs = z1 - 0.25 * height
@@ -120,7 +152,8 @@ def random_spray(rng: np.random.Generator, texture: np.ndarray) -> tuple:
     mesh = ob._to_trimesh(ob._union([body, nozzle, hood]))
     offset = (mesh.bounds[0, 2] + mesh.bounds[1, 2]) / 2
     body_colour = tx._random_colour(rng)
-    inner = _cylinder_albedo(texture, z0, z1, body_colour, body_colour, (z0 + 0.1 * height - offset, zs - offset))
+    inner = _cylinder_albedo(texture, r, body_colour, body_colour, (z0 + 0.1 * height - offset, zs - offset),
+                             footprint_m, u_offset)
     top = tx._random_colour(rng, saturated=False)
 
     def albedo(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
@@ -132,7 +165,8 @@ def random_spray(rng: np.random.Generator, texture: np.ndarray) -> tuple:
                                            "nozzle_m": round(float(length), 4)}
 
 
-def random_drill(rng: np.random.Generator, texture: np.ndarray) -> tuple:
+def random_drill(rng: np.random.Generator, texture: np.ndarray, footprint_m: float | None,
+                 u_offset: float = 0.0) -> tuple:
     body_r, body_len = rng.uniform(0.024, 0.035), rng.uniform(0.11, 0.16)
     chuck_r, chuck_len = rng.uniform(0.013, 0.02), rng.uniform(0.03, 0.06)
     angle = float(rng.uniform(-0.45, -0.05))
@@ -153,7 +187,7 @@ def random_drill(rng: np.random.Generator, texture: np.ndarray) -> tuple:
     parts.append(ob._box(battery, (end_x, 0.0, bottom - battery[2] / 2)))
     mesh = ob._to_trimesh(ob._union(parts))
     offset = mesh.bounds.mean(axis=0)  # the re-centring of _to_trimesh
-    decals = _planar_albedo(texture, 0.12)
+    decals = _planar_albedo(texture, 0.12, footprint_m)
     battery_top = bottom - offset[2] + 0.002
     chuck_from = x_front - offset[0]
     battery_colour = tuple(0.3 * c for c in tx._random_colour(rng, saturated=False))
@@ -169,7 +203,8 @@ def random_drill(rng: np.random.Generator, texture: np.ndarray) -> tuple:
     return mesh, albedo, False, "medium", shape
 
 
-def random_dino(rng: np.random.Generator, texture: np.ndarray) -> tuple:
+def random_dino(rng: np.random.Generator, texture: np.ndarray, footprint_m: float | None,
+                u_offset: float = 0.0) -> tuple:
     body = rng.uniform(0.85, 1.15, 3)
     neck = rng.uniform(0.8, 1.25)
     tail = rng.uniform(0.75, 1.3)
@@ -196,15 +231,21 @@ def random_dino(rng: np.random.Generator, texture: np.ndarray) -> tuple:
     mesh = ob._to_trimesh(ob._union(parts).scale((0.8, 0.8, 0.8)))
     shape = {"body_scale": [round(float(b), 3) for b in body], "neck": round(float(neck), 3),
              "tail": round(float(tail), 3), "plates": plates}
-    return mesh, _planar_albedo(texture, 0.3), False, "high", shape
+    return mesh, _planar_albedo(texture, 0.3, footprint_m), False, "high", shape
 
 
 _RANDOM_BUILDERS = {"box": random_box, "can": random_can, "bottle": random_bottle, "spray": random_spray,
                     "drill": random_drill, "dino": random_dino}
 
 
-def make_random_object(name: str, seed: int, ycb_dir: str | Path | None = None) -> ob.SynthObject:
-    """A randomised object of class ``name`` (or ``ycb:NAME`` with a random print), drawn from ``seed``.
+def make_random_object(name: str, seed: int, ycb_dir: str | Path | None = None, footprint_m: float | None = None,
+                       facing_u: float = 0.5) -> ob.SynthObject:
+    """A randomised object of class ``name`` (or ``ycb:NAME`` with a random print), drawn from ``seed``;
+    its print is prefiltered to ``footprint_m`` (metres per pixel at the object, :func:`prefilter`).
+    Cylindrical prints are turned so that their u = 0.5 (where a stripes or plain print has its one
+    symmetry-breaking mark) lies within ±36° of ``facing_u`` (the cylinder angle that faces the camera at
+    the first frame, in turns): without it in view at the start, a symmetric object's spin before the mark
+    appears is unobservable, and the offset it leaves cannot be recovered by any tracker.
 
     The draw is independent of the classic objects' (``make_object``) random stream."""
     rng = np.random.default_rng([seed, 7919, zlib.crc32(name.encode())])
@@ -212,14 +253,15 @@ def make_random_object(name: str, seed: int, ycb_dir: str | Path | None = None) 
     family = _family(key, rng)
     _, texture = draw_print(TEXTURE_SIZE, rng, family)
     specular, shininess = _material(rng)
+    u_offset = 0.5 - facing_u + float(rng.uniform(-0.1, 0.1))
     if name.startswith("ycb:"):
         if ycb_dir is None:
             raise ValueError("a YCB object needs ycb_dir (the folder of ../shared/data/ycb)")
         mesh = ob.load_ycb_mesh(key, ycb_dir)
         symmetric = key in ("TomatoSoupCan",)
-        albedo, geometry, shape = _planar_albedo(texture, 0.2), "real", None
+        albedo, geometry, shape = _planar_albedo(texture, 0.2, footprint_m), "real", None
     elif name in _RANDOM_BUILDERS:
-        mesh, albedo, symmetric, geometry, shape = _RANDOM_BUILDERS[name](rng, texture)
+        mesh, albedo, symmetric, geometry, shape = _RANDOM_BUILDERS[name](rng, texture, footprint_m, u_offset)
     else:
         known = ", ".join(ob.PROCEDURAL_OBJECTS + tuple(f"ycb:{n}" for n in ob.YCB_OBJECTS))
         raise ValueError(f"unknown object {name!r}; choose one of {known}")

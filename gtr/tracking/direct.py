@@ -97,6 +97,24 @@ def sample_target(image: np.ndarray, depth_m: np.ndarray, mask: np.ndarray, K: n
     return PhotometricTarget(np.stack([u, v], axis=1), points, image, kf_ob_in_cam.copy())
 
 
+def drop_static_samples(target: PhotometricTarget, image: np.ndarray, tolerance: float, blur_px: float = 1.0
+                        ) -> PhotometricTarget:
+    """The target without samples whose intensity the current frame repeats at the same pixel.
+
+    Appearance fixed to the camera — specular highlights, cast shadows, the shading terminator, the
+    silhouette — looks the same in both images however the object turned, so its samples vote for "no
+    motion"; where the print moved, the pixel changed. Compared in the locally normalised space of
+    ``image`` (the current frame, ``photometric_image``) after a blur of ``blur_px``; ``tolerance`` in
+    those units."""
+    if len(target) == 0:
+        return target
+    current = cv2.GaussianBlur(image, (0, 0), blur_px)
+    keyframe = cv2.GaussianBlur(target.image, (0, 0), blur_px)
+    u, v = target.pixels[:, 0], target.pixels[:, 1]
+    changed = np.abs(current[v, u] - keyframe[v, u]) >= tolerance
+    return PhotometricTarget(target.pixels[changed], target.points_cam[changed], target.image, target.kf_ob_in_cam)
+
+
 def _bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return cv2.remap(image, u.astype(np.float32).reshape(1, -1), v.astype(np.float32).reshape(1, -1),
                      cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel()
@@ -170,6 +188,14 @@ def unobservable_anchor(pose: np.ndarray, geometric: GeometricTarget, weight_poi
     onto the axis of the weakest rotation-like direction (a can's symmetry axis), so that a spin there is
     a pure rotation in this metric and plain shifts, which the geometry sees, stay free.
     """
+    to_scaled, blind = _blind_directions(pose, geometric, min_ratio)[:2]
+    return (weight_points / sigma_m ** 2) * to_scaled.T @ blind @ blind.T @ to_scaled
+
+
+def _blind_directions(pose: np.ndarray, geometric: GeometricTarget, min_ratio: float
+                      ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
+    """(6x6 scaling to metres, the blind directions [6, k] in that scaling, the weakest rotation-like
+    blind direction as (unit axis, a point on it), camera frame, or None): see :func:`unobservable_anchor`."""
     _, jac = geometric_terms(pose, geometric)
     points = geometric.points_cam
     centroid = points.mean(axis=0)
@@ -183,6 +209,7 @@ def unobservable_anchor(pose: np.ndarray, geometric: GeometricTarget, weight_poi
         return to_scaled, vectors[:, values < min_ratio * values.max()]
 
     to_scaled, blind = blind_directions(centroid)
+    axis = None
     if blind.shape[1]:
         rotational = np.linalg.norm(blind[:3], axis=0)
         k = int(np.argmax(rotational))
@@ -192,7 +219,80 @@ def unobservable_anchor(pose: np.ndarray, geometric: GeometricTarget, weight_poi
             unit = omega / np.linalg.norm(omega)
             centre = on_axis + float((centroid - on_axis) @ unit) * unit
             to_scaled, blind = blind_directions(centre)
-    return (weight_points / sigma_m ** 2) * to_scaled.T @ blind @ blind.T @ to_scaled
+            axis = (unit, centre)
+    return to_scaled, blind, axis
+
+
+def blind_rotation_axis(pose: np.ndarray, geometric: GeometricTarget, min_ratio: float = 0.05
+                        ) -> tuple[np.ndarray, np.ndarray] | None:
+    """The rotation the point-to-plane geometry cannot see (a can's spin about its axis) as (unit axis, a
+    point on the axis), camera frame, metres; None when the geometry constrains every rotation."""
+    return _blind_directions(pose, geometric, min_ratio)[2]
+
+
+def spin_informative(pose: np.ndarray, K: np.ndarray, target: PhotometricTarget, axis: tuple[np.ndarray, np.ndarray],
+                     share: float = 0.25) -> PhotometricTarget:
+    """The samples whose texture sees a spin about ``axis``: the keyframe gradient along the image motion a
+    small spin induces, at least ``share`` of the 90th percentile over the samples. Marks that run along the
+    spin (stripes, rims, a cylinder's bands) look the same at every angle and would only flatten the scan."""
+    from gtr.geometry import make_pose, rotation_about
+
+    if len(target) == 0:
+        return target
+    direction, point = axis
+    rot = rotation_about(direction, np.radians(0.5))
+    relative = pose @ invert_pose(target.kf_ob_in_cam)
+    before = transform_points(relative, target.points_cam)
+    after = transform_points(make_pose(rot, point - rot @ point), before)
+    flow = after[:, :2] / np.maximum(after[:, 2:], 1e-6) - before[:, :2] / np.maximum(before[:, 2:], 1e-6)
+    flow = flow * np.array([K[0, 0], K[1, 1]])
+    gx = cv2.Sobel(target.image, cv2.CV_32F, 1, 0, ksize=3)[target.pixels[:, 1], target.pixels[:, 0]]
+    gy = cv2.Sobel(target.image, cv2.CV_32F, 0, 1, ksize=3)[target.pixels[:, 1], target.pixels[:, 0]]
+    information = np.abs(gx * flow[:, 0] + gy * flow[:, 1]) / (np.linalg.norm(flow, axis=1) + 1e-9)
+    keep = information >= share * np.percentile(information, 90)
+    return PhotometricTarget(target.pixels[keep], target.points_cam[keep], target.image, target.kf_ob_in_cam)
+
+
+def spin_scan(pose: np.ndarray, K: np.ndarray, target: PhotometricTarget, image: np.ndarray,
+              axis: tuple[np.ndarray, np.ndarray], range_deg: float, step_deg: float, blur_px: float = 1.0,
+              min_gain: float = 0.1, min_distinct: float = 0.3) -> tuple[np.ndarray, float]:
+    """Search the rotation about ``axis`` (unit direction, point; camera frame) over ±``range_deg`` for
+    the lowest robust photometric cost of ``target`` warped into ``image`` (the frame's locally normalised
+    image, blurred by ``blur_px``). A 1-D global search: the spin of a symmetric object has no
+    geometric basin and its photometric one is narrow. Returns (pose, angle° applied); the start is kept
+    unless the best angle lowers the cost by ``min_gain`` of the start's and lies ``min_distinct`` below
+    the median over the scan (a flat curve — the mark out of view, a periodic print — has no answer)."""
+    from gtr.geometry import make_pose, rotation_about
+
+    direction, point = axis
+    target = spin_informative(pose, K, target, axis)
+    if len(target) < 10:
+        return pose, 0.0
+    blurred = cv2.GaussianBlur(image, (0, 0), blur_px) if blur_px > 0 else image
+    grad = np.zeros_like(blurred)
+    intensity = target.intensities(blur_px)
+
+    def cost(angle: float) -> float:
+        rot = rotation_about(direction, np.radians(angle))
+        trial = make_pose(rot, point - rot @ point) @ pose
+        r, _ = photometric_terms(trial, target, intensity, blurred, grad, grad, K)
+        missing = len(target) - len(r)
+        return (float(np.minimum(np.abs(r), 1.5).sum()) + 1.5 * missing) / max(len(target), 1)
+
+    angles = np.arange(-range_deg, range_deg + 1e-9, step_deg)
+    costs = np.array([cost(a) for a in angles])
+    start = cost(0.0)
+    best = int(np.argmin(costs))
+    if costs[best] > (1.0 - min_gain) * start or costs[best] > (1.0 - min_distinct) * float(np.median(costs)):
+        return pose, 0.0
+    angle = float(angles[best])
+    if 0 < best < len(angles) - 1:  # parabola through the minimum and its neighbours: below the step
+        left, mid, right = costs[best - 1], costs[best], costs[best + 1]
+        curvature = left - 2 * mid + right
+        if curvature > 0:
+            angle += 0.5 * step_deg * float(left - right) / float(curvature)
+    rot = rotation_about(direction, np.radians(angle))
+    return make_pose(rot, point - rot @ point) @ pose, angle
 
 
 def _centred_scaling(centre: np.ndarray, radius: float) -> np.ndarray:

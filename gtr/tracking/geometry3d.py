@@ -124,6 +124,31 @@ def associate(points_cam: np.ndarray, model: ObjectModel, ob_in_cam: np.ndarray,
     return matched, index[matched], len(matched) / len(points_cam)
 
 
+def geometric_fit(points_cam: np.ndarray, model: ObjectModel, ob_in_cam: np.ndarray, gate_m: float
+                  ) -> tuple[float, float]:
+    """(fitness, inlier RMSE in metres) of frame points [N, 3] (camera) against the model at ``ob_in_cam``:
+    the matched share within ``gate_m`` and the RMS point-to-plane distance of those matches."""
+    frame_idx, model_idx, fitness = associate(points_cam, model, ob_in_cam, gate_m)
+    if len(frame_idx) == 0:
+        return 0.0, float("inf")
+    in_obj = transform_points(invert_pose(ob_in_cam), points_cam[frame_idx])
+    distance = ((in_obj - model.points[model_idx]) * model.normals[model_idx]).sum(axis=1)
+    return fitness, float(np.sqrt(np.mean(distance ** 2)))
+
+
+def icp_to_model(cloud_cam: o3d.geometry.PointCloud, model: ObjectModel, start: np.ndarray,
+                 gates_m: tuple[float, ...]) -> np.ndarray:
+    """Plain point-to-plane ICP (open3d) of the model onto a camera-frame cloud with normals, from
+    ``start``; returns ob_in_cam. Coarse to fine over ``gates_m``."""
+    pose = np.asarray(start, np.float64)
+    for gate in gates_m:
+        result = o3d.pipelines.registration.registration_icp(
+            model.cloud, cloud_cam, gate, pose, o3d.pipelines.registration.TransformationEstimationPointToPlane(),
+            o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=30))
+        pose = np.asarray(result.transformation)
+    return pose
+
+
 def propagate_mask(depth_m: np.ndarray, K: np.ndarray, model_points_obj: np.ndarray, ob_in_cam: np.ndarray,
                    grow_px: int = 12, depth_tolerance_m: float = 0.02) -> np.ndarray:
     """Object mask for a frame without one: the model projected at the predicted pose, grown by

@@ -28,15 +28,15 @@ import open3d as o3d
 from scipy.spatial.transform import Rotation
 
 from gtr.geometry import canonical_first_pose, geodesic_deg, invert_pose, is_rigid, project, transform_points
-from gtr.results import (FLAG_DENSE, FLAG_GS_REFINED, FLAG_GS_REJECTED, FLAG_ICP_REJECTED, FLAG_LOST, FLAG_LOW_TEXTURE,
+from gtr.results import (FLAG_DENSE, FLAG_GEOMETRY_OVERRULED, FLAG_GS_REFINED, FLAG_GS_REJECTED, FLAG_ICP_REJECTED, FLAG_LOST, FLAG_LOW_TEXTURE,
                          FLAG_MASK_PROPAGATED, FLAG_RELOCALISED, FrameResult)
 from gtr.tracking.features import (Keypoints, SiftDetector, appearance_complexity, corner_points, high_pass,
                                    informative_points,
                                    local_normalise, motion_information, structure_tensors, to_gray)
-from gtr.tracking.direct import (GeometricTarget, PhotometricTarget, align, photometric_image, sample_target,
-                                 unobservable_anchor)
-from gtr.tracking.geometry3d import (ObjectModel, associate, frame_cloud, geometric_complexity, lift, propagate_mask,
-                                     view_cosines)
+from gtr.tracking.direct import (GeometricTarget, PhotometricTarget, align, blind_rotation_axis, drop_static_samples,
+                                 photometric_image, sample_target, spin_scan, unobservable_anchor)
+from gtr.tracking.geometry3d import (ObjectModel, associate, frame_cloud, geometric_complexity, geometric_fit,
+                                     icp_to_model, lift, propagate_mask, view_cosines)
 from gtr.tracking.matching import DenseMatcher, match_descriptors, track_points
 from gtr.tracking.registration import register
 from gtr.splat.keyframes import KeyframeSplats, SplatRefineConfig
@@ -77,6 +77,15 @@ class TrackerConfig:
     photometric_blur_px: tuple[float, ...] = (3.0, 1.0)
     refine_iterations: int = 5              # Levenberg–Marquardt steps per image level
     image_term_low_texture: bool = False    # keep the photometric term on low-texture frames
+    static_appearance_tol: float = 0.0      # drop keyframe samples the frame repeats at the same pixel (0 = off)
+    spin_scan_deg: float = 0.0              # low texture + a blind rotation: 1-D photometric search ± this (0 = off)
+    spin_scan_step_deg: float = 0.5
+    spin_scan_min_gain: float = 0.1         # ... kept when it lowers the cost by this share of the start's
+    spin_scan_min_distinct: float = 0.3     # ... and lies this share below the scan's median cost
+    spin_scan_min_samples: int = 30         # ... changed samples it needs
+    verify_geometry: bool = False           # lost / re-localised poses must fit the model as well as ICP does
+    verify_fitness_margin: float = 0.05     # ... ICP from the prediction wins by this much more fitness
+    verify_rmse_ratio: float = 0.8          # ... or, at equal fitness, by this ratio of inlier RMSE
     geometric_sigma_m: float = 0.001        # point-to-plane noise of the refinement
     anchor_points_lost: float = 1000.0
     anchor_points: float = 5.0              # weak tie of the refinement to its start (unobservable directions)
@@ -217,6 +226,8 @@ class OnlineTracker:
             mark = time.perf_counter()
             pose = self._refine(frame, pose)
             frame.timings["refine"] = (time.perf_counter() - mark) * 1000
+        if self.config.verify_geometry and frame.flags & (FLAG_LOST | FLAG_RELOCALISED):
+            pose = self._verify_geometry(frame, pose, predicted)
         if is_keyframe:
             complexity = self._frame_complexity(frame)
             if self.config.splat.applies(complexity) and len(self.splats):
@@ -458,10 +469,21 @@ class OnlineTracker:
         points = np.asarray(frame.cloud.points)
         if len(model) < 50 or len(points) < 50:
             return pose
-        # Low texture: the image term would mostly see shading, which stays put; geometry alone decides.
-        # Lost: no texture evidence supports the start, so the image term would only pull toward "still".
-        use_image = not (frame.flags & FLAG_LOST) and (cfg.image_term_low_texture or not frame.low_texture)
+        # Low texture: the image term would mostly see appearance that stays put (shading, highlights,
+        # shadows) and vote for "still", unless those samples are dropped (static_appearance_tol) —
+        # then it is used on low-texture frames, lost or not (image_term_low_texture).
+        # Lost (textured): no texture evidence supports the start, so the image term would only pull toward "still".
+        if frame.low_texture:
+            use_image = cfg.image_term_low_texture
+        else:
+            use_image = not frame.flags & FLAG_LOST
         photometric = keyframe.photometric if use_image else None
+        if photometric is not None and frame.low_texture and cfg.static_appearance_tol > 0:
+            photometric = drop_static_samples(photometric, frame.photo_image, cfg.static_appearance_tol)
+        # Low texture on a symmetric object: its spin comes from a 1-D search over the samples that changed.
+        scan_target = None
+        if frame.low_texture and cfg.spin_scan_deg > 0 and cfg.static_appearance_tol > 0:
+            scan_target = drop_static_samples(keyframe.photometric, frame.photo_image, cfg.static_appearance_tol)
         corners = np.asarray(model.cloud.get_axis_aligned_bounding_box().get_box_points())
         refined = pose
         for round_index, gate in enumerate(cfg.icp_distances_m):
@@ -479,7 +501,21 @@ class OnlineTracker:
                 if lost and cfg.lost_anchor == "unobservable" else None
             # Coarse-to-fine image levels in the first round; later rounds only polish at the finest.
             levels = cfg.photometric_blur_px if round_index == 0 else cfg.photometric_blur_px[-1:]
-            result = align(refined, self.K, photometric, frame.photo_image, geometric, cfg.geometric_sigma_m,
+            image_target = photometric
+            if frame.low_texture and photometric is not None and cfg.static_appearance_tol > 0:
+                # Few informative samples: blurred, the static appearance around them takes over again.
+                levels = cfg.photometric_blur_px[-1:]
+                if round_index == 0 and len(cfg.icp_distances_m) > 1:
+                    image_target = None  # geometry first: a shift left in the start would read as spin
+            last_round = round_index == len(cfg.icp_distances_m) - 1
+            if scan_target is not None and last_round and len(scan_target) >= cfg.spin_scan_min_samples:
+                # After a geometric round: a shift left in the start would read as spin.
+                axis = blind_rotation_axis(refined, geometric, cfg.lost_observable_ratio)
+                if axis is not None:
+                    refined, _ = spin_scan(refined, self.K, scan_target, frame.photo_image, axis, cfg.spin_scan_deg,
+                                           cfg.spin_scan_step_deg, cfg.photometric_blur_px[-1], cfg.spin_scan_min_gain,
+                                           cfg.spin_scan_min_distinct)
+            result = align(refined, self.K, image_target, frame.photo_image, geometric, cfg.geometric_sigma_m,
                            levels, cfg.refine_iterations, anchors_obj=corners, anchor_points=anchor,
                            blind_anchor=blind)
             refined = result.ob_in_cam
@@ -628,6 +664,28 @@ class OnlineTracker:
         self.history = [current.ob_in_cam @ invert_pose(old_current) @ p for p in self.history]
         self._coasting = None  # camera-frame velocity of the old poses
         return True
+
+    def _verify_geometry(self, frame: _Frame, pose: np.ndarray, predicted: np.ndarray) -> np.ndarray:
+        """A lost or re-localised frame's pose checked against plain point-to-plane ICP from the motion
+        prediction: the ICP pose replaces it when it fits the model clearly better (more points within the
+        finest gate, or the same share much closer). Where the geometry cannot tell the two apart (a
+        can's spin) the tracker's pose stays."""
+        cfg = self.config
+        if frame.cloud is None:
+            frame.cloud = frame_cloud(frame.depth_m, self.K, frame.mask, cfg.voxel_m)
+        if len(frame.cloud.points) < 50 or len(self.model) < 50:
+            return pose
+        points = np.asarray(frame.cloud.points)
+        icp_pose = icp_to_model(frame.cloud, self.model, predicted, cfg.icp_distances_m)
+        if not is_rigid(icp_pose, atol=1e-5) or not self._plausible(icp_pose):
+            return pose
+        gate = cfg.icp_distances_m[-1]
+        fit, rmse = geometric_fit(points, self.model, pose, gate)
+        icp_fit, icp_rmse = geometric_fit(points, self.model, icp_pose, gate)
+        if icp_fit > fit + cfg.verify_fitness_margin or (icp_fit >= fit - 0.01 and icp_rmse < cfg.verify_rmse_ratio * rmse):
+            frame.flags |= FLAG_GEOMETRY_OVERRULED
+            return icp_pose
+        return pose
 
     def _confidence(self, frame: _Frame, pose: np.ndarray) -> float:
         """Share of the frame's masked points within the finest ICP gate of the fused model at ``pose``,

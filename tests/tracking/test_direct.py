@@ -87,3 +87,18 @@ def test_lost_frame_refinement_fixes_the_tilt_and_keeps_the_predicted_spin(bottl
     corners = geometric.model_points[:8]
     firm = align(start, seq.K, None, None, geometric, 0.001, anchors_obj=corners, anchor_points=1000.0).ob_in_cam
     assert geodesic_deg(firm[:3, :3], spun[:3, :3]) > 1.0
+
+
+def test_static_appearance_samples_are_dropped():
+    """Samples on appearance that stays put in the image (a highlight, a shadow edge) are dropped; samples
+    where the print moved are kept."""
+    from gtr.tracking.direct import PhotometricTarget, drop_static_samples
+
+    rng = np.random.default_rng(0)
+    keyframe = rng.normal(size=(60, 80)).astype(np.float32)
+    current = keyframe.copy()
+    current[:, 40:] = np.roll(keyframe, 3, axis=1)[:, 40:]  # the right half moved by 3 px
+    pixels = np.stack(np.meshgrid(np.arange(5, 75, 5), np.arange(5, 55, 5)), -1).reshape(-1, 2)
+    target = PhotometricTarget(pixels, np.ones((len(pixels), 3)), keyframe, np.eye(4))
+    kept = drop_static_samples(target, current, tolerance=0.3, blur_px=0.5)
+    assert np.all(kept.pixels[:, 0] >= 38) and len(kept) > 0.8 * np.sum(pixels[:, 0] >= 40)

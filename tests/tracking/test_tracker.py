@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gtr.geometry import canonical_first_pose, is_rigid
+from gtr.geometry import canonical_first_pose, geodesic_deg, invert_pose, is_rigid
 from gtr.metrics.pose import evaluate_poses
 from gtr.results import FLAG_LOST, FLAG_MASK_PROPAGATED
 from gtr.tracking.tracker import OnlineTracker, TrackerConfig
@@ -108,3 +108,32 @@ def test_lost_frames_coast_on_the_spin_and_follow_the_geometry(can_turn_sequence
     assert errors["all"] > 12.0, errors           # measured 17.5
     with pytest.raises(ValueError, match="lost_anchor"):
         TrackerConfig(lost_anchor="some")
+
+
+def test_confidence_is_high_on_a_tracked_box(box_sequence):
+    _, results = track(box_sequence)
+    confidence = np.array([r.confidence for r in results])
+    assert results[0].confidence == 1.0
+    assert np.all((confidence >= 0) & (confidence <= 1)) and np.median(confidence) > 0.8, confidence
+
+
+def test_geometry_overrules_a_lost_pose_that_the_model_contradicts(box_sequence):
+    """A lost frame whose pose is 6° off while ICP from a good prediction fits: the ICP pose wins;
+    a pose the geometry cannot tell from ICP's stays."""
+    from gtr.geometry import make_pose, rotation_about
+    from gtr.results import FLAG_GEOMETRY_OVERRULED
+
+    seq = box_sequence
+    tracker = OnlineTracker(seq.K, TrackerConfig(verify_geometry=True))
+    for i in range(6):
+        tracker.step(seq.rgb(i), seq.depth_m(i), seq.mask(i))
+    truth = seq.gt_pose(6) @ invert_pose(seq.gt_pose(0)) @ tracker.history[0]
+    frame = tracker._prepare(seq.rgb(6), seq.depth_m(6), seq.mask(6), FLAG_LOST)
+    wrong = make_pose(rotation_about([0, 1, 0], np.radians(6.0)), np.zeros(3)) @ truth
+    wrong[:3, 3] = truth[:3, 3]
+    verified = tracker._verify_geometry(frame, wrong, truth)
+    assert frame.flags & FLAG_GEOMETRY_OVERRULED
+    assert geodesic_deg(verified[:3, :3], truth[:3, :3]) < 1.0
+    frame = tracker._prepare(seq.rgb(6), seq.depth_m(6), seq.mask(6), FLAG_LOST)
+    kept = tracker._verify_geometry(frame, truth, truth)
+    assert not frame.flags & FLAG_GEOMETRY_OVERRULED and np.allclose(kept, truth)

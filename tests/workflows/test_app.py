@@ -51,6 +51,12 @@ def test_demo_run_tracks_through_ray_and_resumes(tmp_path):
     assert {"input_s", "validate_s", "ingest_s", "track_s", "recon_s", "total_s"} <= set(timings["stages_s"])
     assert (out / "report.png").is_file() and (out / "trajectory.png").is_file()
     assert {"features", "match", "solve", "total"} <= set(timings["tracker_median_ms"])
+    table = (out / "frames.csv").read_text().splitlines()
+    header = table[0].split(",")
+    assert len(table) == 17 and header[:4] == ["frame", "keyframe", "confidence", "low_texture"]
+    assert "lost" in header and "geometry_overruled" in header
+    confidence = [float(row.split(",")[2]) for row in table[1:]]
+    assert confidence[0] == 1.0 and np.median(confidence) > 0.8, confidence
     again = run_gtr("demo", f"output={out}", *SHORT, cwd=tmp_path)
     log = again.stderr + again.stdout
     assert "demo input already generated" in log and "ingest: 0 frames written" in log

@@ -1,0 +1,91 @@
+"""Randomised generator (variety=random, occluder=hand): geometry exact, draws differ per seed, scene parts."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import trimesh
+
+from gtr.geometry import backproject, invert_pose, transform_points
+from gtr.io.sequence import open_sequence
+from gtr.metrics.shape import distances_to_surface
+from gtr.synth.generate import SynthSpec, generate_sequence
+from gtr.synth.objects import PROCEDURAL_OBJECTS
+from gtr.synth.prints import PRINT_FAMILIES, draw_print
+from gtr.synth.render import Lighting, RaycastRenderer, default_intrinsics
+from gtr.synth.variants import make_random_object
+
+
+def _small(name: str, seed: int, tmp_path, **kw):
+    spec = SynthSpec(object=name, frames=4, seed=seed, width=240, height=180, variety="random", **kw)
+    return open_sequence(generate_sequence(spec, tmp_path / f"{name}_{seed}", progress=False))
+
+
+@pytest.mark.parametrize("name", PROCEDURAL_OBJECTS)
+def test_random_objects_render_on_their_gt_mesh(name, tmp_path):
+    seq = _small(name, 2000, tmp_path)
+    gt_mesh = trimesh.load(seq.gt_mesh_path, force="mesh")
+    assert gt_mesh.is_watertight
+    for index in (0, 3):
+        mask = seq.mask(index)
+        assert mask.sum() > 300, (name, index, mask.sum())
+        points = transform_points(invert_pose(seq.gt_pose(index)), backproject(seq.depth_m(index), seq.K, mask))
+        assert distances_to_surface(points, gt_mesh).max() < 0.001
+
+
+def test_draws_differ_per_seed_and_repeat_per_seed():
+    a, b = make_random_object("drill", 5), make_random_object("drill", 5)
+    assert a.shape == b.shape and a.print_family == b.print_family
+    shapes = {json.dumps(make_random_object("drill", s).shape) for s in range(6)}
+    assert len(shapes) == 6
+    families = {make_random_object(n, s).print_family for n in ("box", "spray") for s in range(12)}
+    assert len(families) >= 4
+    # Axis-symmetric objects never get a plain print (their spin would be unobservable).
+    assert all(make_random_object("can", s).print_family != "plain" for s in range(20))
+
+
+@pytest.mark.parametrize("family", PRINT_FAMILIES)
+def test_print_families_are_valid_images(family):
+    name, texture = draw_print(256, np.random.default_rng(0), family)
+    assert name == family and texture.shape == (256, 256, 3) and texture.dtype == np.float32
+    assert 0.0 <= texture.min() and texture.max() <= 1.0
+    assert texture.std() > 0.005  # never a single flat colour
+
+
+def test_table_under_the_object_and_cast_shadows(tmp_path):
+    seq = _small("box", 2001, tmp_path)
+    depth, mask = seq.depth_m(0), seq.mask(0)
+    rows = np.flatnonzero(mask.any(axis=1))
+    below = depth[min(rows[-1] + 5, seq.height - 1)]
+    assert np.all(below > 0) and np.median(below) < 1.0  # the table, nearer than the wall
+    # Shadows: the same frame rendered with shadows off is brighter somewhere off the object.
+    obj = make_random_object("box", 2001)
+    info = json.loads((seq.root / "synth.json").read_text())
+    lit = Lighting(tuple(info["scene"]["towards_light"]), info["scene"]["ambient"], info["scene"]["diffuse"], True)
+    K = default_intrinsics(240, 180)
+    with_shadow = RaycastRenderer(obj, K, 240, 180, None, lit).render(seq.gt_pose(0))
+    lit.shadows = False
+    without = RaycastRenderer(obj, K, 240, 180, None, lit).render(seq.gt_pose(0))
+    darker = (without.rgb - with_shadow.rgb).max(axis=2) > 0.05
+    assert darker[with_shadow.mask].sum() > 20  # self-shadowing on the object
+
+
+def test_hand_occluder_is_excluded_from_the_mask(tmp_path):
+    spec = SynthSpec(object="can", frames=24, seed=2002, width=240, height=180, variety="random", occluder="hand")
+    root = generate_sequence(spec, tmp_path / "hand", progress=False)
+    seq = open_sequence(root)
+    info = json.loads((root / "synth.json").read_text())
+    assert 0.1 < info["scene"]["occluded_share"]["max"] <= 1.0
+    hidden = 0
+    for index in range(len(seq)):
+        occluder = cv2.imread(str(root / "masks_occluder" / f"{index:06d}.png"), cv2.IMREAD_GRAYSCALE) > 0
+        mask = seq.mask(index)
+        assert not (occluder & mask).any()
+        if occluder.any():
+            # The hand is in front: its depth is nearer than the object's.
+            assert np.median(seq.depth_m(index)[occluder]) < np.median(seq.depth_m(index)[mask]) - 0.05
+            hidden += 1
+    assert hidden > 0
