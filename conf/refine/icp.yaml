@@ -8,14 +8,14 @@ icp_min_fitness: 0.3
 icp_max_correction_deg: 8.0
 icp_max_correction_m: 0.02
 photometric_points: 1500
-image_term_low_texture: false
-static_appearance_tol: 0.0
-spin_scan_deg: 0.0
+image_term_low_texture: false   # photometric term on low-texture frames too (measured worse: dev boxes)
+static_appearance_tol: 0.6      # low texture: drop keyframe samples the frame repeats at the same pixel
+spin_scan_deg: 8.0              # ... and search a symmetric object's spin over ± this on what changed
 spin_scan_step_deg: 0.5
 spin_scan_min_gain: 0.1
 spin_scan_min_distinct: 0.3
 spin_scan_min_samples: 30
-verify_geometry: false
+verify_geometry: true           # lost / re-localised poses checked against ICP from the prediction
 verify_fitness_margin: 0.05
 verify_rmse_ratio: 0.8
 photometric_blur_px: [3.0, 1.0]

@@ -77,13 +77,13 @@ class TrackerConfig:
     photometric_blur_px: tuple[float, ...] = (3.0, 1.0)
     refine_iterations: int = 5              # Levenberg–Marquardt steps per image level
     image_term_low_texture: bool = False    # keep the photometric term on low-texture frames
-    static_appearance_tol: float = 0.0      # drop keyframe samples the frame repeats at the same pixel (0 = off)
-    spin_scan_deg: float = 0.0              # low texture + a blind rotation: 1-D photometric search ± this (0 = off)
+    static_appearance_tol: float = 0.6      # drop keyframe samples the frame repeats at the same pixel (0 = off)
+    spin_scan_deg: float = 8.0              # low texture + a blind rotation: 1-D photometric search ± this (0 = off)
     spin_scan_step_deg: float = 0.5
     spin_scan_min_gain: float = 0.1         # ... kept when it lowers the cost by this share of the start's
     spin_scan_min_distinct: float = 0.3     # ... and lies this share below the scan's median cost
     spin_scan_min_samples: int = 30         # ... changed samples it needs
-    verify_geometry: bool = False           # lost / re-localised poses must fit the model as well as ICP does
+    verify_geometry: bool = True            # lost / re-localised poses must fit the model as well as ICP does
     verify_fitness_margin: float = 0.05     # ... ICP from the prediction wins by this much more fitness
     verify_rmse_ratio: float = 0.8          # ... or, at equal fitness, by this ratio of inlier RMSE
     geometric_sigma_m: float = 0.001        # point-to-plane noise of the refinement

@@ -16,6 +16,7 @@ from gtr.synth.generate import SynthSpec, generate_sequence
 from gtr.synth.objects import PROCEDURAL_OBJECTS
 from gtr.synth.prints import PRINT_FAMILIES, draw_print
 from gtr.synth.render import Lighting, RaycastRenderer, default_intrinsics
+from gtr.synth.scene import support_table
 from gtr.synth.variants import make_random_object
 
 
@@ -56,21 +57,26 @@ def test_print_families_are_valid_images(family):
 
 
 def test_table_under_the_object_and_cast_shadows(tmp_path):
-    seq = _small("box", 2001, tmp_path)
+    seq = _small("drill", 2001, tmp_path)
     depth, mask = seq.depth_m(0), seq.mask(0)
     rows = np.flatnonzero(mask.any(axis=1))
     below = depth[min(rows[-1] + 5, seq.height - 1)]
     assert np.all(below > 0) and np.median(below) < 1.0  # the table, nearer than the wall
-    # Shadows: the same frame rendered with shadows off is brighter somewhere off the object.
-    obj = make_random_object("box", 2001)
+    # Shadows: the same frame rendered with shadows off is brighter on the table (cast shadow) and on the
+    # drill itself (its handle and battery shadow its body).
+    obj = make_random_object("drill", 2001)
     info = json.loads((seq.root / "synth.json").read_text())
-    lit = Lighting(tuple(info["scene"]["towards_light"]), info["scene"]["ambient"], info["scene"]["diffuse"], True)
     K = default_intrinsics(240, 180)
-    with_shadow = RaycastRenderer(obj, K, 240, 180, None, lit).render(seq.gt_pose(0))
-    lit.shadows = False
-    without = RaycastRenderer(obj, K, 240, 180, None, lit).render(seq.gt_pose(0))
-    darker = (without.rgb - with_shadow.rgb).max(axis=2) > 0.05
-    assert darker[with_shadow.mask].sum() > 20  # self-shadowing on the object
+    poses = np.stack([seq.gt_pose(i) for i in range(len(seq))])
+    table = support_table(np.random.default_rng(0), obj.mesh, poses, np.array([0.0, -0.94, -0.34]))
+    renders = {}
+    for shadows in (True, False):
+        lit = Lighting(tuple(info["scene"]["towards_light"]), info["scene"]["ambient"], info["scene"]["diffuse"],
+                       shadows)
+        renders[shadows] = RaycastRenderer(obj, K, 240, 180, None, lit, table=table).render(poses[0])
+    darker = (renders[False].rgb - renders[True].rgb).max(axis=2) > 0.05
+    assert darker[~renders[True].mask].sum() > 50  # the cast shadow on the table
+    assert not (renders[True].rgb > renders[False].rgb + 1e-6).any()  # shadows only ever darken
 
 
 def test_hand_occluder_is_excluded_from_the_mask(tmp_path):

@@ -95,7 +95,7 @@ def test_static_appearance_samples_are_dropped():
     from gtr.tracking.direct import PhotometricTarget, drop_static_samples
 
     rng = np.random.default_rng(0)
-    keyframe = rng.normal(size=(60, 80)).astype(np.float32)
+    keyframe = 3.0 * rng.normal(size=(60, 80)).astype(np.float32)  # normalised units: a strong print
     current = keyframe.copy()
     current[:, 40:] = np.roll(keyframe, 3, axis=1)[:, 40:]  # the right half moved by 3 px
     pixels = np.stack(np.meshgrid(np.arange(5, 75, 5), np.arange(5, 55, 5)), -1).reshape(-1, 2)
