@@ -668,8 +668,10 @@ class OnlineTracker:
     def _verify_geometry(self, frame: _Frame, pose: np.ndarray, predicted: np.ndarray) -> np.ndarray:
         """A lost or re-localised frame's pose checked against plain point-to-plane ICP from the motion
         prediction: the ICP pose replaces it when it fits the model clearly better (more points within the
-        finest gate, or the same share much closer). Where the geometry cannot tell the two apart (a
-        can's spin) the tracker's pose stays."""
+        finest gate, or the same share much closer) than ICP started from the tracker's pose does — the
+        tracker's pose sits in a basin the geometry contradicts (a re-localisation jump). Where the geometry
+        cannot tell the two apart (a can's spin) the tracker's pose stays; RMSE differences below half the
+        point-to-plane noise (``geometric_sigma_m``) do not count."""
         cfg = self.config
         if frame.cloud is None:
             frame.cloud = frame_cloud(frame.depth_m, self.K, frame.mask, cfg.voxel_m)
@@ -679,13 +681,34 @@ class OnlineTracker:
         icp_pose = icp_to_model(frame.cloud, self.model, predicted, cfg.icp_distances_m)
         if not is_rigid(icp_pose, atol=1e-5) or not self._plausible(icp_pose):
             return pose
+        # The candidate's own basin: ICP from it keeps what the geometry cannot see (a can's spin) at the
+        # candidate's value, so only a basin the geometry contradicts loses.
+        own_basin = icp_to_model(frame.cloud, self.model, pose, cfg.icp_distances_m)
         gate = cfg.icp_distances_m[-1]
-        fit, rmse = geometric_fit(points, self.model, pose, gate)
+        fit, rmse = geometric_fit(points, self.model, own_basin, gate)
         icp_fit, icp_rmse = geometric_fit(points, self.model, icp_pose, gate)
-        if icp_fit > fit + cfg.verify_fitness_margin or (icp_fit >= fit - 0.01 and icp_rmse < cfg.verify_rmse_ratio * rmse):
+        closer = icp_rmse < cfg.verify_rmse_ratio * rmse and rmse - icp_rmse > 0.5 * cfg.geometric_sigma_m
+        if icp_fit > fit + cfg.verify_fitness_margin or (icp_fit >= fit - 0.01 and closer):
             frame.flags |= FLAG_GEOMETRY_OVERRULED
-            return icp_pose
+            return self._keep_blind_spin(points, icp_pose, pose)
         return pose
+
+    def _keep_blind_spin(self, points: np.ndarray, geometric_pose: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        """``geometric_pose`` turned about the rotation its geometry cannot see (a can's axis) to ``pose``'s
+        angle about it: the geometry decides what it sees, the tracker's answer the rest."""
+        frame_idx, model_idx, _ = associate(points, self.model, geometric_pose, self.config.icp_distances_m[-1])
+        if len(frame_idx) < 10:
+            return geometric_pose
+        target = GeometricTarget(points[frame_idx], self.model.points[model_idx], self.model.normals[model_idx])
+        axis = blind_rotation_axis(geometric_pose, target, self.config.lost_observable_ratio)
+        if axis is None:
+            return geometric_pose
+        direction, point = axis
+        angle = float(Rotation.from_matrix(pose[:3, :3] @ geometric_pose[:3, :3].T).as_rotvec() @ direction)
+        turn = Rotation.from_rotvec(angle * direction).as_matrix()
+        spin = np.eye(4)
+        spin[:3, :3], spin[:3, 3] = turn, point - turn @ point
+        return spin @ geometric_pose
 
     def _confidence(self, frame: _Frame, pose: np.ndarray) -> float:
         """Share of the frame's masked points within the finest ICP gate of the fused model at ``pose``,
