@@ -252,7 +252,7 @@ def plot(rows: list[dict], objects: list[str], path: Path, title: str) -> None:
     colours = [(200, 60, 20), (40, 140, 40), (30, 30, 200), (150, 0, 150), (0, 150, 150)]
     groups = [(n, o) for n in dict.fromkeys(r["noise"] for r in rows) for o in dict.fromkeys(r["occluder"] for r in rows)]
     col_w, height, left, top = 60 * len(methods), 360, 70, 50
-    width = left + col_w * len(objects) * len(groups) + 20
+    width = max(left + col_w * len(objects) * len(groups) + 20, 760)  # room for the title and legend
     image = np.full((top + height + 90, width, 3), 255, np.uint8)
     lo, hi = -2.0, np.log10(180.0)
 

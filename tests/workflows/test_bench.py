@@ -49,3 +49,24 @@ def test_several_seeds_give_tables_per_seed_and_their_mean():
     assert "| gtr pgo=on | none | 0.20 / 2.00 / 0.50 | 0.20 / 2.00 |" in table(rows, ["box"], ["none"], [0, 2])
     assert "| pgo=on | 0.05 |" in end_of_turn_table(rows, ["box"], ["none"], [0, 2])
     assert end_of_turn_table([{**r, "R_end_turn_deg": None} for r in rows], ["box"], ["none"]) == ""
+
+
+def test_heldout_protocol_tables_baselines_and_resume(tmp_path):
+    """The randomised protocol on one tiny sequence: gtr and both baselines in one table, a plot, a
+    cache that a second run reuses."""
+    out = tmp_path / "heldout"
+    command = [GTR, "bench", "--split", "heldout", "--out", str(out), "--objects", "drill", "--noise", "none",
+               "--frames", "8", "--width", "240", "--height", "180", "--max-seeds", "1"]
+    proc = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    table = (out / "heldout.md").read_text()
+    for method in ("| gtr |", "| open3d RGB-D odometry |", "| open3d point-to-plane ICP |"):
+        assert method in table
+    assert "seeds 2000–2000" in table and (out / "heldout.png").is_file()
+    rows = json.loads((out / "heldout.json").read_text())["heldout"]
+    gtr_row = next(r for r in rows if r["method"] == "gtr")
+    assert gtr_row["R_err_deg"] < 2.0 and gtr_row["CD_mm"] is not None and 0 < gtr_row["confidence_median"] <= 1
+    info = json.loads(next((out / "data").iterdir()).joinpath("synth.json").read_text())
+    assert info["spec"]["variety"] == "random" and info["scene"]["table"]
+    again = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert again.returncode == 0 and json.loads((out / "heldout.json").read_text())["heldout"] == rows
