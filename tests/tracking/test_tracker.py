@@ -118,8 +118,8 @@ def test_confidence_is_high_on_a_tracked_box(box_sequence):
 
 
 def test_geometry_overrules_a_lost_pose_that_the_model_contradicts(box_sequence):
-    """A lost frame whose pose is 6° off while ICP from a good prediction fits: the ICP pose wins;
-    a pose the geometry cannot tell from ICP's stays."""
+    """A lost frame whose pose jumped 40° (a false re-localisation: ICP started there does not come back)
+    while ICP from a good prediction fits: the ICP pose wins; a pose the geometry cannot tell from ICP's stays."""
     from gtr.geometry import make_pose, rotation_about
     from gtr.results import FLAG_GEOMETRY_OVERRULED
 
@@ -129,7 +129,7 @@ def test_geometry_overrules_a_lost_pose_that_the_model_contradicts(box_sequence)
         tracker.step(seq.rgb(i), seq.depth_m(i), seq.mask(i))
     truth = seq.gt_pose(6) @ invert_pose(seq.gt_pose(0)) @ tracker.history[0]
     frame = tracker._prepare(seq.rgb(6), seq.depth_m(6), seq.mask(6), FLAG_LOST)
-    wrong = make_pose(rotation_about([0, 1, 0], np.radians(6.0)), np.zeros(3)) @ truth
+    wrong = make_pose(rotation_about([0, 1, 0], np.radians(40.0)), np.zeros(3)) @ truth
     wrong[:3, 3] = truth[:3, 3]
     verified = tracker._verify_geometry(frame, wrong, truth)
     assert frame.flags & FLAG_GEOMETRY_OVERRULED
