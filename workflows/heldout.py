@@ -36,6 +36,7 @@ from gtr.metrics.shape import evaluate_shape
 from gtr.recon.tsdf import TsdfConfig, fuse_tsdf
 from gtr.results import FLAG_LOST, FLAG_RELOCALISED
 from gtr.synth.generate import SynthSpec, generate_sequence
+from gtr.synth.trajectory import TurntableTrajectory
 from gtr.tracking.odometry import IcpBaseline, OdometryBaseline
 from gtr.tracking.tracker import OnlineTracker, TrackerConfig
 
@@ -67,6 +68,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--max-seeds", type=int, default=None, help="use only the first N seeds of each split")
+    p.add_argument("--turn-deg", type=float, default=360.0, help="turntable yaw (short runs turn less)")
+    p.add_argument("--tilt-deg", type=float, default=110.0, help="the final tilt")
     p.add_argument("--variant", action="append", default=[],
                    help="one more gtr config to run beside the defaults: space-separated overrides (repeatable)")
 
@@ -153,7 +156,9 @@ def run_case(case: Case, args, configs: list[tuple[str, list[str]]], baselines: 
     if not (data / "synth.json").is_file():
         generate_sequence(SynthSpec(object=case.name, frames=args.frames, noise=case.noise, seed=case.seed,
                                     width=args.width, height=args.height, variety="random",
-                                    occluder=case.occluder, ycb_dir=args.ycb_dir), data, progress=False)
+                                    occluder=case.occluder, ycb_dir=args.ycb_dir,
+                                    trajectory=TurntableTrajectory(turn_deg=args.turn_deg, tilt_deg=args.tilt_deg)),
+                          data, progress=False)
     seq = None
     info = json.loads((data / "synth.json").read_text())
     rows = []

@@ -56,7 +56,8 @@ def test_heldout_protocol_tables_baselines_and_resume(tmp_path):
     cache that a second run reuses."""
     out = tmp_path / "heldout"
     command = [GTR, "bench", "--split", "heldout", "--out", str(out), "--objects", "drill", "--noise", "none",
-               "--frames", "8", "--width", "240", "--height", "180", "--max-seeds", "1"]
+               "--frames", "12", "--turn-deg", "40", "--tilt-deg", "10", "--width", "240", "--height", "180",
+               "--max-seeds", "1"]
     proc = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     table = (out / "heldout.md").read_text()
