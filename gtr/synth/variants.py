@@ -62,9 +62,9 @@ def prefilter(texture: np.ndarray, period_u_m: float, period_v_m: float, footpri
 
 
 def _cylinder_albedo(texture: np.ndarray, radius: float, cap_colour, body_colour, label: tuple[float, float],
-                     footprint_m: float | None, u_offset: float):
+                     footprint_m: float | None, u_offset: float, top: tuple[float, tuple] | None = None):
     """Cylindrical label between heights label[0]..label[1] (u = angle + ``u_offset``), flat caps and body
-    elsewhere."""
+    elsewhere; ``top`` = (height, colour): everything above that height in that colour (a cap, a nozzle)."""
     texture = prefilter(texture, 2 * np.pi * radius, label[1] - label[0], footprint_m)
 
     def albedo(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
@@ -77,6 +77,8 @@ def _cylinder_albedo(texture: np.ndarray, radius: float, cap_colour, body_colour
         colour[inside] = tx.sample(texture, u[inside], np.clip(v[inside], 0.001, 0.999))
         caps = ~ob._is_side(normals)
         colour[caps] = cap_colour
+        if top is not None:
+            colour[points[:, 2] > top[0]] = top[1]
         return colour
     return albedo
 
@@ -125,14 +127,8 @@ def random_bottle(rng: np.random.Generator, texture: np.ndarray, footprint_m: fl
     label = (z0 + 0.04 * height - offset, zs - 0.03 * height - offset)
     body = tx._random_colour(rng)
     cap = tx._random_colour(rng)
-    inner = _cylinder_albedo(texture, r, body, body, label, footprint_m, u_offset)
-    cap_from = z1 - 0.08 * height - offset
-
-    def albedo(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
-        colour = inner(points, normals)
-        colour[points[:, 2] > cap_from] = cap
-        return colour
-
+    albedo = _cylinder_albedo(texture, r, body, body, label, footprint_m, u_offset,
+                              top=(z1 - 0.08 * height - offset, cap))
     return mesh, albedo, True, "low", {"radius_m": round(float(r), 4), "height_m": round(float(height), 4),
                                        "neck_m": round(float(neck), 4)}
 
@@ -152,15 +148,9 @@ def random_spray(rng: np.random.Generator, texture: np.ndarray, footprint_m: flo
     mesh = ob._to_trimesh(ob._union([body, nozzle, hood]))
     offset = (mesh.bounds[0, 2] + mesh.bounds[1, 2]) / 2
     body_colour = tx._random_colour(rng)
-    inner = _cylinder_albedo(texture, r, body_colour, body_colour, (z0 + 0.1 * height - offset, zs - offset),
-                             footprint_m, u_offset)
     top = tx._random_colour(rng, saturated=False)
-
-    def albedo(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
-        colour = inner(points, normals)
-        colour[points[:, 2] > zs - offset] = top
-        return colour
-
+    albedo = _cylinder_albedo(texture, r, body_colour, body_colour, (z0 + 0.1 * height - offset, zs - offset),
+                              footprint_m, u_offset, top=(zs - offset, top))
     return mesh, albedo, False, "medium", {"radius_m": round(float(r), 4), "height_m": round(float(height), 4),
                                            "nozzle_m": round(float(length), 4)}
 
