@@ -17,6 +17,8 @@ validate_images: true
 # Where the real YCB meshes live (used by synth.object=ycb:NAME).
 ycb_dir: ${oc.env:GTR_YCB_DIR,../shared/data/ycb}
 progress: true
+# Another run holds this output folder: refuse at once (false) or wait for it to finish (true).
+wait: false
 # Gaussian rasterizer: torch (CPU reference, compiled compositing kernel) or gsplat (CUDA only).
 render: torch
 
@@ -28,3 +30,4 @@ hydra:
     subdir: ${hydra.job.num}
   job:
     chdir: false
+  output_subdir: null   # .hydra/ is written by gtr itself, under the run-folder lock

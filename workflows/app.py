@@ -9,8 +9,13 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
+import yaml
+from omegaconf import OmegaConf
+
 from gtr.errors import GtrError
+from workflows import pipeline
 from workflows.pipeline import run_pipeline
+from workflows.runlock import RunLock, install_stop_handlers, interruption
 
 
 def report_error(error: GtrError) -> None:
@@ -19,11 +24,44 @@ def report_error(error: GtrError) -> None:
         print(f"gtr: error: {problem}", file=sys.stderr)
 
 
+def write_run_config(out_dir: Path, cfg: DictConfig) -> None:
+    """``OUT/.hydra/{config,overrides,hydra}.yaml`` — written here, under the run lock, rather than by
+    Hydra before the job starts (a second run on the same folder would overwrite the first's)."""
+    folder = out_dir / ".hydra"
+    folder.mkdir(parents=True, exist_ok=True)
+    hydra_cfg = HydraConfig.get()
+    OmegaConf.save(cfg, folder / "config.yaml")
+    (folder / "overrides.yaml").write_text(yaml.safe_dump(list(hydra_cfg.overrides.task)))
+    OmegaConf.save(OmegaConf.create({"hydra": OmegaConf.to_container(hydra_cfg, resolve=False)}),
+                   folder / "hydra.yaml")
+
+
 @hydra.main(config_path="../conf", config_name="config", version_base=None)
 def hydra_main(cfg: DictConfig) -> None:
     out_dir = Path(HydraConfig.get().runtime.output_dir)
+    install_stop_handlers()
     try:
-        run_pipeline(cfg, out_dir)
+        with RunLock(out_dir, wait=bool(cfg.get("wait", False))):
+            write_run_config(out_dir, cfg)
+            run_pipeline(cfg, out_dir)
     except GtrError as error:
         report_error(error)
         sys.exit(2)
+    except BaseException as error:  # noqa: BLE001 - a stop signal may surface as another exception
+        stop = interruption(error)
+        if stop is None or isinstance(error, SystemExit):
+            raise
+        print(f"gtr: interrupted ({stop}) during {pipeline.current_stage}; run the same command to resume",
+              file=sys.stderr)
+        _shutdown_ray()
+        sys.exit(stop.exit_code)
+
+
+def _shutdown_ray() -> None:
+    try:
+        import ray
+
+        if ray.is_initialized():
+            ray.shutdown()
+    except Exception:  # noqa: BLE001 - shutting down after an interrupt: nothing more to do
+        pass

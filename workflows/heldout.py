@@ -40,7 +40,7 @@ from gtr.synth.trajectory import TurntableTrajectory
 from gtr.tracking.odometry import IcpBaseline, OdometryBaseline
 from gtr.tracking.tracker import OnlineTracker, TrackerConfig
 
-DEV_SEEDS = tuple(range(1000, 1004))        # tune on these
+DEV_SEEDS = tuple(range(1000, 1012))        # tune on these
 HELDOUT_SEEDS = tuple(range(2000, 2012))    # report on these, never tune
 SPLITS = {"dev": DEV_SEEDS, "heldout": HELDOUT_SEEDS}
 GTR = "gtr"

@@ -24,10 +24,18 @@ from gtr.metrics.report import evaluate_run
 from workflows.ingest import ingest_sequence
 from workflows.outputs import write_pose_outputs
 from workflows.reconstruct import reconstruct, write_report
+from workflows.runlock import install_stop_handlers
 from workflows.runtime import actor_options, ensure_ray, remote_options
 from workflows.track import TrackingActor, tracker_config
 
 log = logging.getLogger("gtr")
+current_stage = "start-up"  # the stage running now (named when a run is interrupted)
+
+
+def _stage(name: str) -> float:
+    global current_stage
+    current_stage = name
+    return time.perf_counter()
 
 
 def synth_spec(cfg: DictConfig) -> SynthSpec:
@@ -56,12 +64,12 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
     """Run every implemented stage into ``out_dir``; returns the timings written to timings.json."""
     out_dir.mkdir(parents=True, exist_ok=True)
     timings: dict[str, float] = {}
-    start = time.perf_counter()
+    start = _stage("input")
 
     seq_dir = resolve_input(cfg, out_dir)
     timings["input_s"] = time.perf_counter() - start
 
-    mark = time.perf_counter()
+    mark = _stage("validation")
     seq = open_sequence(seq_dir, check_images=bool(cfg.validate_images))
     for warning in seq.warnings:
         log.warning("%s", warning)
@@ -69,18 +77,19 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
     log.info("sequence %s: %d frames %dx%d, GT poses: %s", seq.root, len(seq), seq.width, seq.height,
              "yes" if seq.has_gt_poses else "no")
 
-    mark = time.perf_counter()
+    mark = _stage("ray start-up")
     ensure_ray(cfg.ray)
+    install_stop_handlers()  # ray.init installs its own SIGTERM handler
     timings["ray_init_s"] = time.perf_counter() - mark
 
-    mark = time.perf_counter()
+    mark = _stage("ingest")
     store_path = out_dir / "run.zarr"
     ingest = ray.remote(**remote_options(cfg.ray))(ingest_sequence)
     result = ray.get(ingest.remote(str(seq.root), str(store_path), bool(cfg.progress)))
     timings["ingest_s"] = time.perf_counter() - mark
     log.info("ingest: %d frames written; store: %s", result["written"], result["status"])
 
-    mark = time.perf_counter()
+    mark = _stage("tracking")
     config = tracker_config(_plain(cfg.tracker), _plain(cfg.refine), _plain(cfg.pgo))
     actor = ray.remote(**actor_options(cfg.ray))(TrackingActor).remote(str(store_path), vars(config))
     tracked = ray.get(actor.run.remote(bool(cfg.progress)))
@@ -100,18 +109,18 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
     log.info("tracked %d frames (%.1f s), %d keyframes, flags %s", tracked["tracked"], timings["track_s"],
              summary["keyframes"], summary["flags"] or "none")
 
-    mark = time.perf_counter()
+    mark = _stage("reconstruction")
     timings.update(reconstruct(store_path, out_dir, _plain(cfg.recon), cfg.ray, bool(cfg.progress)))
     timings["recon_s"] = time.perf_counter() - mark
 
     if seq.has_gt_poses:
-        mark = time.perf_counter()
+        mark = _stage("evaluation")
         metrics = evaluate_run(out_dir, seq.root)
         timings["eval_s"] = time.perf_counter() - mark
         shape = f", CD {metrics['CD_mm']:.2f} mm, F {metrics['F_score']:.3f}" if "CD_mm" in metrics else ""
         log.info("metrics: R_err %.2f deg, T_err %.2f mm, ADD-S AUC %.1f%s", metrics["R_err_deg"],
                  metrics["T_err_mm"], metrics["ADDS_auc"], shape)
-    mark = time.perf_counter()
+    mark = _stage("report")
     gt = seq.gt_poses() if seq.has_gt_poses else None
     ray.get(ray.remote(**remote_options(cfg.ray))(write_report).remote(str(store_path), str(out_dir), gt))
     timings["report_s"] = time.perf_counter() - mark

@@ -17,6 +17,7 @@ import ray
 from gtr.recon.gaussian_mesh import GaussianReconConfig, fit_keyframe_gaussians, gaussian_mesh_inputs
 from gtr.recon.tsdf import TsdfConfig, fuse_tsdf
 from gtr.splat.ply import read_gaussians_ply, write_gaussians_ply
+from gtr.errors import GtrError, Problem
 from storage.store import RunStore
 from workflows.runtime import offline_options, remote_options
 
@@ -98,6 +99,13 @@ def reconstruct(store_path: Path, out_dir: Path, recon: dict, ray_cfg, progress:
             continue
         mark = time.perf_counter()
         info = ray.get(ray.remote(**options)(task).remote(*args))
+        if name == "recon" and not info.get("faces"):
+            mesh_path.unlink(missing_ok=True)  # never leave an empty mesh that looks like a result
+            keyframes = len(RunStore.open(store_path, mode="r").keyframes())
+            raise GtrError([Problem(mesh_path, f"the reconstructed mesh is empty: {keyframes} keyframe(s) hold "
+                                               "too little of the object to fuse (a longer sequence, or one "
+                                               "that sees the object from more sides, is needed); the poses "
+                                               "are written")])
         RunStore.open(store_path).mark_stage_done(name, info)
         key = "fuse_s" if name == "recon" else name + "_s"   # recon_s is the whole reconstruction's time
         seconds[key] = time.perf_counter() - mark

@@ -127,6 +127,20 @@ def read_intrinsics(path: Path) -> np.ndarray:
     return K
 
 
+def implausible_intrinsics(K: np.ndarray, width: int, height: int) -> str | None:
+    """Why ``K`` cannot belong to a ``width`` x ``height`` camera, or None. Focal lengths outside
+    0.1–20 image widths (fields of view from about 3° to 157°) or a principal point outside the image
+    are a unit or format mistake, not a lens."""
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    for name, focal in (("fx", fx), ("fy", fy)):
+        if not 0.1 * width <= focal <= 20.0 * width:
+            return (f"implausible focal length {name} = {focal:g} px for a {width}x{height} image "
+                    f"(expected {0.1 * width:g}–{20.0 * width:g})")
+    if not (0 <= cx <= width and 0 <= cy <= height):
+        return f"principal point ({cx:g}, {cy:g}) lies outside the {width}x{height} image"
+    return None
+
+
 def _stems(folder: Path, suffixes: tuple[str, ...]) -> dict[str, Path]:
     return {p.stem: p for p in sorted(folder.iterdir()) if p.suffix.lower() in suffixes and p.is_file()}
 
@@ -175,6 +189,9 @@ def open_sequence(root: str | Path, check_images: bool = True) -> Sequence:
     if not check_images:
         probe = cv2.imread(str(depth[first]), cv2.IMREAD_UNCHANGED)
         height, width = probe.shape[:2]
+    problem = implausible_intrinsics(K, width, height)
+    if problem:
+        raise SequenceError([Problem(root / "cam_K.txt", problem)])
 
     poses_dir = root / "annotated_poses"
     gt_pose_paths: list[Path | None] = [None] * len(frame_ids)

@@ -255,11 +255,12 @@ def spin_informative(pose: np.ndarray, K: np.ndarray, target: PhotometricTarget,
 
 def spin_scan(pose: np.ndarray, K: np.ndarray, target: PhotometricTarget, image: np.ndarray,
               axis: tuple[np.ndarray, np.ndarray], range_deg: float, step_deg: float, blur_px: float = 1.0,
-              min_gain: float = 0.1, min_distinct: float = 0.3) -> tuple[np.ndarray, float]:
+              min_gain: float = 0.1, min_distinct: float = 0.3) -> tuple[np.ndarray, float | None]:
     """Search the rotation about ``axis`` (unit direction, point; camera frame) over ±``range_deg`` for
     the lowest robust photometric cost of ``target`` warped into ``image`` (the frame's locally normalised
     image, blurred by ``blur_px``). A 1-D global search: the spin of a symmetric object has no
-    geometric basin and its photometric one is narrow. Returns (pose, angle° applied); the start is kept
+    geometric basin and its photometric one is narrow. Returns (pose, angle° applied), angle None when
+    there is no answer: the start is kept
     unless the best angle lowers the cost by ``min_gain`` of the start's and lies ``min_distinct`` below
     the median over the scan (a flat curve — the mark out of view, a periodic print — has no answer)."""
     from gtr.geometry import make_pose, rotation_about
@@ -267,7 +268,7 @@ def spin_scan(pose: np.ndarray, K: np.ndarray, target: PhotometricTarget, image:
     direction, point = axis
     target = spin_informative(pose, K, target, axis)
     if len(target) < 10:
-        return pose, 0.0
+        return pose, None
     blurred = cv2.GaussianBlur(image, (0, 0), blur_px) if blur_px > 0 else image
     grad = np.zeros_like(blurred)
     intensity = target.intensities(blur_px)
@@ -284,7 +285,7 @@ def spin_scan(pose: np.ndarray, K: np.ndarray, target: PhotometricTarget, image:
     start = cost(0.0)
     best = int(np.argmin(costs))
     if costs[best] > (1.0 - min_gain) * start or costs[best] > (1.0 - min_distinct) * float(np.median(costs)):
-        return pose, 0.0
+        return pose, None
     angle = float(angles[best])
     if 0 < best < len(angles) - 1:  # parabola through the minimum and its neighbours: below the step
         left, mid, right = costs[best - 1], costs[best], costs[best + 1]

@@ -96,6 +96,17 @@ def test_intrinsics_not_finite(sequence_copy):
     assert msg.startswith(str(sequence_copy / "cam_K.txt")) and "non-finite" in msg
 
 
+@pytest.mark.parametrize("K, expected", [("1e9 0 80\n0 1e9 60\n0 0 1\n", "implausible focal length fx"),
+                                         ("1e300 0 80\n0 150 60\n0 0 1\n", "implausible focal length fx"),
+                                         ("150 0 80\n0 0.5 60\n0 0 1\n", "implausible focal length fy"),
+                                         ("150 0 900\n0 150 60\n0 0 1\n", "principal point")])
+def test_implausible_intrinsics_are_refused(sequence_copy, K, expected):
+    """fx = 1e9 once tracked 29 of 30 frames as lost and ended in an empty mesh and a traceback."""
+    (sequence_copy / "cam_K.txt").write_text(K)
+    msg = only_problem(sequence_copy)
+    assert msg.startswith(str(sequence_copy / "cam_K.txt")) and expected in msg
+
+
 def test_missing_first_mask(sequence_copy):
     (sequence_copy / "masks" / f"{FIRST}.png").unlink()
     msg = only_problem(sequence_copy)

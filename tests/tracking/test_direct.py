@@ -102,3 +102,28 @@ def test_static_appearance_samples_are_dropped():
     target = PhotometricTarget(pixels, np.ones((len(pixels), 3)), keyframe, np.eye(4))
     kept = drop_static_samples(target, current, tolerance=0.3, blur_px=0.5)
     assert np.all(kept.pixels[:, 0] >= 38) and len(kept) > 0.8 * np.sum(pixels[:, 0] >= 40)
+
+
+def test_spin_scan_finds_the_spin_from_the_print_and_says_when_it_cannot(bottle_sequence):
+    """The 1-D scan about the bottle's axis recovers a 3° spin error from the print; on an image without a
+    print (the keyframe's own flat mean) the curve is flat and the scan gives no answer (None)."""
+    from gtr.tracking.direct import blind_rotation_axis, spin_scan
+
+    seq = bottle_sequence
+    kf, cur = 2, 5
+    image = photometric_image(to_gray(seq.rgb(cur)))
+    target = sample_target(photometric_image(to_gray(seq.rgb(kf))), seq.depth_m(kf), seq.mask(kf), seq.K,
+                           seq.gt_pose(kf))
+    truth = seq.gt_pose(cur)
+    axis = blind_rotation_axis(truth, _bottle_geometry(seq, cur))
+    assert axis is not None
+    direction, point = axis
+    spin = rotation_about(direction, np.radians(3.0))
+    start = make_pose(spin, point - spin @ point) @ truth
+    found, angle = spin_scan(start, seq.K, target, image, axis, 8.0, 0.5, min_gain=0.0, min_distinct=0.15)
+    assert angle is not None and abs(angle + 3.0) < 0.75
+    assert geodesic_deg(found[:3, :3], truth[:3, :3]) < 0.75
+    flat = np.zeros_like(image)
+    kept, none = spin_scan(start, seq.K, target, flat, axis, 8.0, 0.5, min_gain=0.0, min_distinct=0.15)
+    assert none is None and np.array_equal(kept, start)
+

@@ -1,0 +1,92 @@
+"""Run-folder reliability (issue 16): one run per folder, clean interrupts, resumable afterwards."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gtr.errors import GtrError
+from workflows.runlock import LOCK_NAME, RunLock
+
+GTR = str(Path(sys.executable).with_name("gtr"))
+SHORT = ["synth.frames=16", "synth.width=320", "synth.height=240", "synth.turn_deg=60", "synth.tilt_deg=20",
+         "progress=false", "recon=keyframe_tsdf"]
+
+
+def poses(out: Path) -> np.ndarray:
+    return np.stack([np.loadtxt(p) for p in sorted((out / "ob_in_cam").glob("*.txt"))])
+
+
+def test_a_second_lock_refuses_naming_the_holder_and_a_dead_holder_never_blocks(tmp_path):
+    with RunLock(tmp_path):
+        with pytest.raises(GtrError) as refused:
+            with RunLock(tmp_path):
+                pass
+        message = str(refused.value)
+        assert "another gtr run is using this run folder" in message and f"pid {os.getpid()}" in message
+    # A lock file left by a process that died (kill -9) holds no flock: the next run takes it over.
+    (tmp_path / LOCK_NAME).write_text(json.dumps({"host": "elsewhere", "pid": 999999}))
+    with RunLock(tmp_path) as lock:
+        assert f"pid {os.getpid()}" in lock.holder()
+
+
+def test_two_runs_on_one_output_the_second_refuses_and_the_first_is_untouched(tmp_path):
+    first, single = tmp_path / "run", tmp_path / "single"
+    running = subprocess.Popen([GTR, "demo", f"output={first}", *SHORT], cwd=tmp_path, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not ((first / LOCK_NAME).is_file() and (first / LOCK_NAME).read_text()) and time.time() < deadline:
+        time.sleep(0.2)
+    second = subprocess.run([GTR, "demo", f"output={first}", *SHORT, "tracker=points"], cwd=tmp_path,
+                            capture_output=True, text=True, timeout=120)
+    assert running.wait(timeout=600) == 0, running.stderr.read()[-2000:]
+    assert second.returncode == 2, second.stderr[-2000:]
+    lines = second.stderr.strip().splitlines()
+    assert len(lines) == 1 and "another gtr run is using this run folder" in lines[0], second.stderr
+    assert "Traceback" not in second.stderr
+    assert "tracker=points" not in (first / ".hydra" / "overrides.yaml").read_text()  # the first run's record
+    subprocess.run([GTR, "demo", f"output={single}", *SHORT], cwd=tmp_path, check=True, capture_output=True,
+                   timeout=600)
+    np.testing.assert_allclose(poses(first), poses(single), atol=1e-9)
+
+
+@pytest.mark.parametrize("signum, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_an_interrupt_stops_with_one_line_and_the_run_resumes(tmp_path, signum, code):
+    out = tmp_path / "run"
+    running = subprocess.Popen([GTR, "demo", f"output={out}", *SHORT], cwd=tmp_path, stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not (out / "run.zarr").exists() and time.time() < deadline:  # ingest has begun: Ray is up
+        time.sleep(0.2)
+    time.sleep(1.0)
+    running.send_signal(signum)
+    stdout, stderr = running.communicate(timeout=120)
+    assert running.returncode == code, stderr[-3000:]
+    assert "Traceback" not in stderr and "Stack trace" not in stderr, stderr[-3000:]
+    last = stderr.strip().splitlines()[-1]
+    assert last.startswith(f"gtr: interrupted ({signal.Signals(signum).name}) during ") and "resume" in last, stderr
+    resumed = subprocess.run([GTR, "demo", f"output={out}", *SHORT], cwd=tmp_path, capture_output=True, text=True,
+                             timeout=600)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert len(poses(out)) == 16
+
+
+def test_too_few_keyframes_is_one_error_line_and_no_empty_mesh(tmp_path):
+    """A 2-frame sequence once ended in a traceback and a 'done' stage with an empty mesh.ply."""
+    out = tmp_path / "run"
+    args = [GTR, "demo", f"output={out}", "synth.frames=2", "synth.width=320", "synth.height=240",
+            "recon=keyframe_tsdf", "progress=false"]
+    for _ in range(2):  # the stage is not marked done: a rerun says the same
+        proc = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-3000:]
+        assert lines[-1].startswith(f"gtr: error: {out / 'mesh.ply'}: the reconstructed mesh is empty"), lines
+        assert not (out / "mesh.ply").exists() and len(poses(out)) == 2
