@@ -137,4 +137,3 @@ def test_geometry_overrules_a_lost_pose_that_the_model_contradicts(box_sequence)
     frame = tracker._prepare(seq.rgb(6), seq.depth_m(6), seq.mask(6), FLAG_LOST)
     kept = tracker._verify_geometry(frame, truth, truth)
     assert not frame.flags & FLAG_GEOMETRY_OVERRULED and np.allclose(kept, truth)
-
