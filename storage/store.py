@@ -26,6 +26,9 @@ half-finished run reports which frames and stages are done so that work resumes 
 
 from __future__ import annotations
 
+import logging
+import os
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,6 +41,8 @@ from gtr.results import FrameResult
 
 SCHEMA_VERSION = 1
 FRAME_STAGES = ("ingest", "track")
+REQUIRED_ATTRS = ("schema_version", "frame_ids", "height", "width")
+log = logging.getLogger("gtr")
 _FAST = (zarr.codecs.ZstdCodec(level=1),)
 
 
@@ -76,8 +81,21 @@ class RunStore:
     @classmethod
     def create(cls, path: str | Path, frame_ids: list[str], height: int, width: int, K: np.ndarray,
                gt_ob_in_cam: np.ndarray | None = None, source: str = "") -> "RunStore":
-        """Create a new, empty store for ``len(frame_ids)`` frames of ``height`` x ``width``."""
+        """Create a new, empty store for ``len(frame_ids)`` frames of ``height`` x ``width``.
+
+        Built beside ``path`` and renamed into place when complete, so that a crash while creating it
+        never leaves a half-made store that later runs would trust."""
         path = Path(path)
+        building = path.with_name(path.name + ".creating")
+        shutil.rmtree(building, ignore_errors=True)
+        cls._build(building, frame_ids, height, width, K, gt_ob_in_cam, source)
+        shutil.rmtree(path, ignore_errors=True)
+        os.replace(building, path)
+        return cls(path, zarr.open_group(path, mode="r+", zarr_format=3))
+
+    @staticmethod
+    def _build(path: Path, frame_ids: list[str], height: int, width: int, K: np.ndarray,
+               gt_ob_in_cam: np.ndarray | None, source: str) -> None:
         n = len(frame_ids)
         group = zarr.open_group(path, mode="w", zarr_format=3)
         group.attrs.update({"schema_version": SCHEMA_VERSION, "frame_ids": list(frame_ids),
@@ -106,7 +124,6 @@ class RunStore:
         progress = group.create_group("progress")
         for stage in FRAME_STAGES:
             progress.create_array(stage, shape=(n,), chunks=(1,), dtype="bool", fill_value=False)
-        return cls(path, group)
 
     @classmethod
     def open(cls, path: str | Path, mode: str = "r+") -> "RunStore":
@@ -115,6 +132,10 @@ class RunStore:
         if not (path / "zarr.json").is_file():
             raise StoreError([Problem(path, "no run store here (missing zarr.json)")])
         group = zarr.open_group(path, mode=mode, zarr_format=3)
+        missing = [name for name in REQUIRED_ATTRS if name not in group.attrs]
+        if missing:
+            raise StoreError([Problem(path, f"incomplete run store (no {', '.join(missing)}: its creation was "
+                                            "interrupted); running gtr on this output again recreates it")])
         version = group.attrs.get("schema_version")
         if version != SCHEMA_VERSION:
             raise StoreError([Problem(path, f"store schema version {version} is not the supported "
@@ -127,13 +148,28 @@ class RunStore:
         """Re-open a store of the same sequence (to resume), or create it when absent."""
         path = Path(path)
         if not (path / "zarr.json").is_file():
+            if path.exists():
+                log.warning("%s: not a complete run store (no zarr.json); recreating it", path)
+            return cls.create(path, frame_ids, height, width, K, gt_ob_in_cam, source)
+        group = zarr.open_group(path, mode="r", zarr_format=3)
+        if any(name not in group.attrs for name in REQUIRED_ATTRS):
+            log.warning("%s: incomplete run store (its creation was interrupted); recreating it", path)
             return cls.create(path, frame_ids, height, width, K, gt_ob_in_cam, source)
         store = cls.open(path)
+        store._restore_progress()
         if store.frame_ids != list(frame_ids) or (store.height, store.width) != (height, width) \
                 or not np.allclose(store.K, K):
             raise StoreError([Problem(path, "store holds another sequence (frames, size or K differ); "
                                             "choose a new output folder")])
         return store
+
+    def _restore_progress(self) -> None:
+        """Recreate lost per-frame markers (``progress/``) as all unset: those stages are redone."""
+        progress = self.group.require_group("progress")
+        for stage in FRAME_STAGES:
+            if stage not in progress:
+                log.warning("%s: the %s markers are missing; redoing that stage", self.path / "progress", stage)
+                progress.create_array(stage, shape=(self.n_frames,), chunks=(1,), dtype="bool", fill_value=False)
 
     # ------------------------------------------------------------------------------ metadata
     @property

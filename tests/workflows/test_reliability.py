@@ -90,3 +90,26 @@ def test_too_few_keyframes_is_one_error_line_and_no_empty_mesh(tmp_path):
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-3000:]
         assert lines[-1].startswith(f"gtr: error: {out / 'mesh.ply'}: the reconstructed mesh is empty"), lines
         assert not (out / "mesh.ply").exists() and len(poses(out)) == 2
+
+
+def test_a_store_whose_creation_was_interrupted_is_recreated_and_lost_markers_are_redone(tmp_path, caplog):
+    """A crash while run.zarr was created once made every later run and `gtr status` fail with
+    KeyError: 'frame_ids'; deleting run.zarr/progress gave KeyError: 'progress'."""
+    import shutil
+
+    import zarr
+
+    from storage.store import RunStore, StoreError
+
+    path = tmp_path / "run.zarr"
+    zarr.open_group(path, mode="w", zarr_format=3).attrs["schema_version"] = 1  # what a crash leaves
+    with pytest.raises(StoreError, match="incomplete run store"):
+        RunStore.open(path)
+    ids, K = ["000000", "000001"], np.array([[100.0, 0, 40], [0, 100.0, 30], [0, 0, 1]])
+    store = RunStore.open_or_create(path, ids, 60, 80, K)
+    assert store.frame_ids == ids and "recreating it" in caplog.text
+    store.mark_frame_done("ingest", 0)
+    shutil.rmtree(path / "progress")
+    again = RunStore.open_or_create(path, ids, 60, 80, K)
+    assert not again.frames_done("ingest").any() and "markers are missing" in caplog.text
+    assert not (tmp_path / "run.zarr.creating").exists()
