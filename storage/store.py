@@ -307,6 +307,18 @@ class RunStore:
         return np.flatnonzero(np.asarray(self.group["results/keyframe"][...]))
 
     # ------------------------------------------------------------------------------ progress
+    def verify_track_markers(self) -> list[int]:
+        """Unset the ``track`` markers of frames whose stored pose reads back non-finite (its chunk was lost
+        or never written): the marker claims data that is not there. Returns those frames."""
+        done = self.frames_done("track")
+        missing = np.flatnonzero(done & ~np.isfinite(self.poses()).all(axis=(1, 2)))
+        if missing.size:
+            log.warning("%s: %d frame(s) marked tracked have no pose (first: %s); re-tracking from there",
+                        self.path / "results" / "ob_in_cam", missing.size, self.frame_ids[int(missing[0])])
+            for index in missing:
+                self.group["progress"]["track"][int(index)] = False
+        return [int(i) for i in missing]
+
     def mark_frame_done(self, stage: str, index: int) -> None:
         self.group["progress"][stage][index] = True
 

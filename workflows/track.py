@@ -34,6 +34,7 @@ class TrackingActor:
         keyframes once; returns ``{"tracked": n, "resumed_at": i or None, "offline_pgo": info or None}``
         (info: what :func:`close_loops_offline` returns)."""
         store = RunStore.open(self.store_path)
+        store.verify_track_markers()
         start = store.first_missing("track")
         summary = {"tracked": 0, "resumed_at": None, "offline_pgo": None}
         if start is not None:

@@ -113,3 +113,18 @@ def test_a_store_whose_creation_was_interrupted_is_recreated_and_lost_markers_ar
     again = RunStore.open_or_create(path, ids, 60, 80, K)
     assert not again.frames_done("ingest").any() and "markers are missing" in caplog.text
     assert not (tmp_path / "run.zarr.creating").exists()
+
+
+def test_a_lost_pose_chunk_whose_marker_is_set_is_re_tracked(tmp_path):
+    """A deleted pose chunk with its marker set once made every rerun fail with 'tracking did not finish'."""
+    out = tmp_path / "run"
+    args = [GTR, "demo", f"output={out}", *SHORT]
+    subprocess.run(args, cwd=tmp_path, check=True, capture_output=True, timeout=600)
+    before = poses(out)
+    chunk = out / "run.zarr" / "results" / "ob_in_cam" / "c" / "9" / "0" / "0"
+    assert chunk.is_file()
+    chunk.unlink()
+    again = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "marked tracked have no pose (first: 000009)" in again.stderr
+    np.testing.assert_allclose(poses(out), before, atol=1e-9)
