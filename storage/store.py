@@ -307,17 +307,42 @@ class RunStore:
         return np.flatnonzero(np.asarray(self.group["results/keyframe"][...]))
 
     # ------------------------------------------------------------------------------ progress
+    def verify_frames(self) -> list[int]:
+        """Decode every ingested frame's chunks; a frame whose chunk fails (truncated, corrupt) loses its
+        ``ingest`` marker, with one warning line naming the array and the frame, so that it is ingested
+        again. Returns those frames."""
+        return self._verify("ingest", self.group["frames"], ("rgb", "depth", "mask", "has_mask"), "ingesting")
+
     def verify_track_markers(self) -> list[int]:
-        """Unset the ``track`` markers of frames whose stored pose reads back non-finite (its chunk was lost
-        or never written): the marker claims data that is not there. Returns those frames."""
-        done = self.frames_done("track")
-        missing = np.flatnonzero(done & ~np.isfinite(self.poses()).all(axis=(1, 2)))
-        if missing.size:
-            log.warning("%s: %d frame(s) marked tracked have no pose (first: %s); re-tracking from there",
-                        self.path / "results" / "ob_in_cam", missing.size, self.frame_ids[int(missing[0])])
-            for index in missing:
-                self.group["progress"]["track"][int(index)] = False
-        return [int(i) for i in missing]
+        """Unset the ``track`` markers of frames whose results cannot be decoded or whose stored pose reads
+        back non-finite (its chunk was lost): the marker claims data that is not there. Returns those
+        frames; tracking resumes at the first."""
+        results = self.group["results"]
+        return self._verify("track", results, tuple(name for name in ("ob_in_cam", "keyframe", "flags", "mask",
+                                                                      "appearance_complexity", "geometric_complexity",
+                                                                      "confidence") if name in results),
+                            "re-tracking", pose_array=results["ob_in_cam"])
+
+    def _verify(self, stage: str, group, names: tuple[str, ...], redo: str, pose_array=None) -> list[int]:
+        bad = []
+        for index in np.flatnonzero(self.frames_done(stage)):
+            index = int(index)
+            problem = None
+            for name in names:
+                try:
+                    value = group[name][index]
+                except Exception as error:  # noqa: BLE001 - any codec failure means the chunk is unusable
+                    problem = (name, f"cannot be decoded ({type(error).__name__})")
+                    break
+                if pose_array is not None and name == "ob_in_cam" and not np.all(np.isfinite(value)):
+                    problem = (name, "has no pose")
+                    break
+            if problem:
+                log.warning("%s: frame %s %s; %s it", self.path / group.path / problem[0], self.frame_ids[index],
+                            problem[1], redo)
+                self.group["progress"][stage][index] = False
+                bad.append(index)
+        return bad
 
     def mark_frame_done(self, stage: str, index: int) -> None:
         self.group["progress"][stage][index] = True

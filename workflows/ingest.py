@@ -19,6 +19,7 @@ def ingest_sequence(sequence: str, store_path: str, progress: bool = True) -> di
     seq = open_sequence(sequence, check_images=False)
     store = RunStore.open_or_create(Path(store_path), seq.frame_ids, seq.height, seq.width, seq.K,
                                     gt_ob_in_cam=seq.gt_poses(), source=str(Path(sequence).resolve()))
+    store.verify_frames()
     done = store.frames_done("ingest")
     todo = [i for i in range(len(seq)) if not done[i]]
     for index in tqdm(todo, desc="ingest", disable=not progress, leave=False):

@@ -126,5 +126,21 @@ def test_a_lost_pose_chunk_whose_marker_is_set_is_re_tracked(tmp_path):
     chunk.unlink()
     again = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert again.returncode == 0, again.stderr[-3000:]
-    assert "marked tracked have no pose (first: 000009)" in again.stderr
+    assert "ob_in_cam: frame 000009 has no pose; re-tracking it" in again.stderr
+    np.testing.assert_allclose(poses(out), before, atol=1e-9)
+
+
+def test_a_truncated_chunk_is_one_warning_and_the_frame_is_redone(tmp_path):
+    """A truncated chunk once gave an 88–102-line zstd traceback naming no file."""
+    out = tmp_path / "run"
+    args = [GTR, "demo", f"output={out}", *SHORT]
+    subprocess.run(args, cwd=tmp_path, check=True, capture_output=True, timeout=600)
+    before = poses(out)
+    for array, chunk in (("frames/rgb", "c/4/0/0/0"), ("results/mask", "c/7/0/0")):
+        path = out / "run.zarr" / array / chunk
+        path.write_bytes(path.read_bytes()[:20])
+    again = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0 and "Traceback" not in again.stderr, again.stderr[-3000:]
+    assert "frames/rgb: frame 000004 cannot be decoded" in again.stderr, again.stderr[-3000:]
+    assert "results/mask: frame 000007 cannot be decoded" in again.stderr, again.stderr[-3000:]
     np.testing.assert_allclose(poses(out), before, atol=1e-9)
