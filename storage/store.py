@@ -321,9 +321,11 @@ class RunStore:
         return self._verify("track", results, tuple(name for name in ("ob_in_cam", "keyframe", "flags", "mask",
                                                                       "appearance_complexity", "geometric_complexity",
                                                                       "confidence") if name in results),
-                            "re-tracking", pose_array=results["ob_in_cam"])
+                            "re-tracking", check_pose=True)
 
-    def _verify(self, stage: str, group, names: tuple[str, ...], redo: str, pose_array=None) -> list[int]:
+    def _verify(self, stage: str, group, names: tuple[str, ...], redo: str, check_pose: bool = False) -> list[int]:
+        """Unset ``stage``'s marker of each done frame whose ``names`` arrays in ``group`` fail to decode (or,
+        ``check_pose``, whose ``ob_in_cam`` is not finite); one warning line per frame."""
         bad = []
         for index in np.flatnonzero(self.frames_done(stage)):
             index = int(index)
@@ -334,7 +336,7 @@ class RunStore:
                 except Exception as error:  # noqa: BLE001 - any codec failure means the chunk is unusable
                     problem = (name, f"cannot be decoded ({type(error).__name__})")
                     break
-                if pose_array is not None and name == "ob_in_cam" and not np.all(np.isfinite(value)):
+                if check_pose and name == "ob_in_cam" and not np.all(np.isfinite(value)):
                     problem = (name, "has no pose")
                     break
             if problem:

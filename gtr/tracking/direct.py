@@ -260,9 +260,9 @@ def spin_scan(pose: np.ndarray, K: np.ndarray, target: PhotometricTarget, image:
     the lowest robust photometric cost of ``target`` warped into ``image`` (the frame's locally normalised
     image, blurred by ``blur_px``). A 1-D global search: the spin of a symmetric object has no
     geometric basin and its photometric one is narrow. Returns (pose, angle° applied), angle None when
-    there is no answer: the start is kept
-    unless the best angle lowers the cost by ``min_gain`` of the start's and lies ``min_distinct`` below
-    the median over the scan (a flat curve — the mark out of view, a periodic print — has no answer)."""
+    there is no answer: the start is kept unless the best angle lowers the cost by ``min_gain`` of the
+    start's and lies ``min_distinct`` below the median over the scan (a flat curve — the mark out of
+    view, a periodic print — has no answer)."""
     from gtr.geometry import make_pose, rotation_about
 
     direction, point = axis
