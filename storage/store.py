@@ -42,6 +42,18 @@ from gtr.results import FrameResult
 SCHEMA_VERSION = 1
 FRAME_STAGES = ("ingest", "track")
 REQUIRED_ATTRS = ("schema_version", "frame_ids", "height", "width")
+
+
+def changed_keys(old: dict, new: dict, prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between two nested dicts (added and removed keys included)."""
+    keys = []
+    for key in sorted(set(old) | set(new)):
+        a, b = old.get(key), new.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            keys += changed_keys(a, b, f"{prefix}{key}.")
+        elif a != b:
+            keys.append(prefix + key)
+    return keys
 log = logging.getLogger("gtr")
 _FAST = (zarr.codecs.ZstdCodec(level=1),)
 
@@ -363,6 +375,22 @@ class RunStore:
         stages = dict(self.group.attrs.get("stages", {}))
         stages[stage] = info or {}
         self.group.attrs["stages"] = stages
+
+    def fingerprint(self, stage: str) -> dict | None:
+        """The settings / input fingerprint ``stage`` last ran with (None: not recorded)."""
+        return dict(self.group.attrs.get("fingerprints", {})).get(stage)
+
+    def set_fingerprint(self, stage: str, value: dict) -> None:
+        fingerprints = dict(self.group.attrs.get("fingerprints", {}))
+        fingerprints[stage] = value
+        self.group.attrs["fingerprints"] = fingerprints
+
+    def invalidate(self, stage: str) -> None:
+        """Forget ``stage`` and everything after it: the per-frame markers of that stage and the later ones
+        (ingest → track) and every whole-run stage (they all come after tracking)."""
+        for later in FRAME_STAGES[FRAME_STAGES.index(stage):] if stage in FRAME_STAGES else ():
+            self.group["progress"][later][...] = False
+        self.forget_stages(list(self.group.attrs.get("stages", {})))
 
     def forget_stages(self, stages: list[str]) -> None:
         """Unmark whole-run stages whose inputs changed (e.g. the poses), so that they run again."""

@@ -2,12 +2,21 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 from tqdm import tqdm
 
-from gtr.io.sequence import open_sequence
-from storage.store import RunStore
+from gtr.io.sequence import Sequence, open_sequence
+from storage.store import RunStore, changed_keys
+
+log = logging.getLogger("gtr")
+
+
+def input_fingerprint(seq: Sequence) -> dict:
+    """{file path relative to the sequence: [size bytes, mtime ns]} of every input file ingest reads."""
+    paths = [seq.root / "cam_K.txt", *seq.rgb_paths, *seq.depth_paths, *(p for p in seq.mask_paths if p)]
+    return {str(p.relative_to(seq.root)): [p.stat().st_size, p.stat().st_mtime_ns] for p in paths}
 
 
 def ingest_sequence(sequence: str, store_path: str, progress: bool = True) -> dict:
@@ -19,6 +28,14 @@ def ingest_sequence(sequence: str, store_path: str, progress: bool = True) -> di
     seq = open_sequence(sequence, check_images=False)
     store = RunStore.open_or_create(Path(store_path), seq.frame_ids, seq.height, seq.width, seq.K,
                                     gt_ob_in_cam=seq.gt_poses(), source=str(Path(sequence).resolve()))
+    files = input_fingerprint(seq)
+    before = store.fingerprint("ingest")
+    if before is not None and before != files:
+        changed = changed_keys(before, files)
+        log.warning("%s: %d input file(s) changed since the last run (first: %s): ingesting and tracking again",
+                    seq.root, len(changed), changed[0])
+        store.invalidate("ingest")
+    store.set_fingerprint("ingest", files)
     store.verify_frames()
     done = store.frames_done("ingest")
     todo = [i for i in range(len(seq)) if not done[i]]

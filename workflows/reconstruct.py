@@ -18,7 +18,7 @@ from gtr.recon.gaussian_mesh import GaussianReconConfig, fit_keyframe_gaussians,
 from gtr.recon.tsdf import TsdfConfig, fuse_tsdf
 from gtr.splat.ply import read_gaussians_ply, write_gaussians_ply
 from gtr.errors import GtrError, Problem
-from storage.store import RunStore
+from storage.store import RunStore, changed_keys
 from workflows.runtime import offline_options, remote_options
 
 log = logging.getLogger("gtr")
@@ -92,6 +92,13 @@ def reconstruct(store_path: Path, out_dir: Path, recon: dict, ray_cfg, progress:
         stages = [("gs_fit", ply_path, fit_gaussians, (str(store_path), str(ply_path), gs, progress), heavy),
                   ("gs_views", None, render_views, (str(store_path), str(ply_path), gs, progress), heavy),
                   ("recon", mesh_path, fuse_views, (str(store_path), str(mesh_path), tsdf), light)]
+    store = RunStore.open(store_path)
+    before = store.fingerprint("recon")
+    if before is not None and before != recon:
+        log.warning("reconstruction settings changed since the last run (%s): reconstructing again",
+                    ", ".join(changed_keys(before, recon)))
+        store.forget_stages([name for name, *_ in stages] + ["gs_fit", "gs_views"])
+    store.set_fingerprint("recon", recon)
     seconds: dict[str, float] = {}
     for name, output, task, args, options in stages:
         store = RunStore.open(store_path)

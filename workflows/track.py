@@ -3,6 +3,8 @@ result back as it is produced; a killed run resumes from the store and ends with
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import logging
 import time
 
@@ -12,7 +14,7 @@ from tqdm import tqdm
 from gtr.pgo.loop import reexpress_poses
 from gtr.results import FLAG_LOST
 from gtr.tracking.tracker import OnlineTracker, TrackerConfig
-from storage.store import RunStore
+from storage.store import RunStore, changed_keys
 
 log = logging.getLogger("gtr")
 
@@ -34,6 +36,14 @@ class TrackingActor:
         keyframes once; returns ``{"tracked": n, "resumed_at": i or None, "offline_pgo": info or None}``
         (info: what :func:`close_loops_offline` returns)."""
         store = RunStore.open(self.store_path)
+        settings = json.loads(json.dumps(dataclasses.asdict(self.config), default=str))
+        before = store.fingerprint("track")
+        if before is not None and before != settings:
+            keys = changed_keys(before, settings)
+            log.warning("tracking settings changed since the last run (%s): re-tracking every frame",
+                        ", ".join(keys[:6]) + (f" and {len(keys) - 6} more" if len(keys) > 6 else ""))
+            store.invalidate("track")
+        store.set_fingerprint("track", settings)
         store.verify_track_markers()
         start = store.first_missing("track")
         summary = {"tracked": 0, "resumed_at": None, "offline_pgo": None}

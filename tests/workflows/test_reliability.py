@@ -144,3 +144,42 @@ def test_a_truncated_chunk_is_one_warning_and_the_frame_is_redone(tmp_path):
     assert "frames/rgb: frame 000004 cannot be decoded" in again.stderr, again.stderr[-3000:]
     assert "results/mask: frame 000007 cannot be decoded" in again.stderr, again.stderr[-3000:]
     np.testing.assert_allclose(poses(out), before, atol=1e-9)
+
+
+def test_changed_settings_or_inputs_redo_the_stages_they_feed(tmp_path):
+    """Re-running a finished run with other settings once kept the old poses (and mesh) while rewriting
+    .hydra/; replaced input images with the same ids were not noticed."""
+    import shutil
+
+    import trimesh
+
+    from storage.store import RunStore
+
+    out, fresh = tmp_path / "run", tmp_path / "fresh"
+    base = [GTR, "demo", *SHORT]
+    subprocess.run([*base, f"output={out}"], cwd=tmp_path, check=True, capture_output=True, timeout=600)
+    faces = len(trimesh.load(out / "mesh.ply", force="mesh").faces)
+
+    points = subprocess.run([*base, f"output={out}", "tracker=points"], cwd=tmp_path, capture_output=True,
+                            text=True, timeout=600)
+    assert points.returncode == 0 and "tracking settings changed since the last run (mode)" in points.stdout + points.stderr, \
+        points.stderr[-3000:]
+    subprocess.run([*base, f"output={fresh}", "tracker=points"], cwd=tmp_path, check=True, capture_output=True,
+                   timeout=600)
+    np.testing.assert_allclose(poses(out), poses(fresh), atol=1e-9)
+
+    coarse = subprocess.run([*base, f"output={out}", "tracker=points", "recon.voxel_m=0.004"], cwd=tmp_path,
+                            capture_output=True, text=True, timeout=600)
+    assert coarse.returncode == 0, coarse.stderr[-3000:]
+    assert "reconstruction settings changed since the last run (voxel_m)" in coarse.stdout + coarse.stderr
+    assert "tracking settings changed" not in coarse.stdout + coarse.stderr
+    assert len(trimesh.load(out / "mesh.ply", force="mesh").faces) < 0.6 * faces
+
+    shutil.copy(out / "input" / "rgb" / "000004.png", out / "input" / "rgb" / "000005.png")  # same id, new image
+    replaced = subprocess.run([*base, f"output={out}", "tracker=points", "recon.voxel_m=0.004"], cwd=tmp_path,
+                              capture_output=True, text=True, timeout=600)
+    assert replaced.returncode == 0, replaced.stderr[-3000:]
+    assert "1 input file(s) changed since the last run (first: rgb/000005.png)" in \
+        replaced.stdout + replaced.stderr, replaced.stderr[-3000:]
+    store = RunStore.open(out / "run.zarr", mode="r")
+    np.testing.assert_array_equal(store.rgb(5), store.rgb(4))
