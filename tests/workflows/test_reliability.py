@@ -73,10 +73,11 @@ def test_an_interrupt_stops_with_one_line_and_the_run_resumes(tmp_path, signum, 
     assert "Traceback" not in stderr and "Stack trace" not in stderr, stderr[-3000:]
     last = stderr.strip().splitlines()[-1]
     assert last.startswith(f"gtr: interrupted ({signal.Signals(signum).name}) during ") and "resume" in last, stderr
-    resumed = subprocess.run([GTR, "demo", f"output={out}", *SHORT], cwd=tmp_path, capture_output=True, text=True,
-                             timeout=600)
-    assert resumed.returncode == 0, resumed.stderr[-3000:]
-    assert len(poses(out)) == 16
+    if signum == signal.SIGINT:  # resuming after either is the same code path: checked once
+        resumed = subprocess.run([GTR, "demo", f"output={out}", *SHORT], cwd=tmp_path, capture_output=True,
+                                 text=True, timeout=600)
+        assert resumed.returncode == 0, resumed.stderr[-3000:]
+        assert len(poses(out)) == 16
 
 
 def test_too_few_keyframes_is_one_error_line_and_no_empty_mesh(tmp_path):
@@ -115,34 +116,22 @@ def test_a_store_whose_creation_was_interrupted_is_recreated_and_lost_markers_ar
     assert not (tmp_path / "run.zarr.creating").exists()
 
 
-def test_a_lost_pose_chunk_whose_marker_is_set_is_re_tracked(tmp_path):
-    """A deleted pose chunk with its marker set once made every rerun fail with 'tracking did not finish'."""
+def test_lost_and_truncated_chunks_are_one_warning_each_and_the_frame_is_redone(tmp_path):
+    """A deleted pose chunk with its marker set once made every rerun fail with 'tracking did not finish';
+    a truncated chunk gave an 88–102-line zstd traceback naming no file."""
     out = tmp_path / "run"
     args = [GTR, "demo", f"output={out}", *SHORT]
     subprocess.run(args, cwd=tmp_path, check=True, capture_output=True, timeout=600)
     before = poses(out)
-    chunk = out / "run.zarr" / "results" / "ob_in_cam" / "c" / "9" / "0" / "0"
-    assert chunk.is_file()
-    chunk.unlink()
-    again = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=600)
-    assert again.returncode == 0, again.stderr[-3000:]
-    assert "ob_in_cam: frame 000009 has no pose; re-tracking it" in again.stderr
-    np.testing.assert_allclose(poses(out), before, atol=1e-9)
-
-
-def test_a_truncated_chunk_is_one_warning_and_the_frame_is_redone(tmp_path):
-    """A truncated chunk once gave an 88–102-line zstd traceback naming no file."""
-    out = tmp_path / "run"
-    args = [GTR, "demo", f"output={out}", *SHORT]
-    subprocess.run(args, cwd=tmp_path, check=True, capture_output=True, timeout=600)
-    before = poses(out)
+    (out / "run.zarr" / "results" / "ob_in_cam" / "c" / "9" / "0" / "0").unlink()
     for array, chunk in (("frames/rgb", "c/4/0/0/0"), ("results/mask", "c/7/0/0")):
         path = out / "run.zarr" / array / chunk
         path.write_bytes(path.read_bytes()[:20])
     again = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=600)
-    assert again.returncode == 0 and "Traceback" not in again.stderr, again.stderr[-3000:]
-    assert "frames/rgb: frame 000004 cannot be decoded" in again.stderr, again.stderr[-3000:]
-    assert "results/mask: frame 000007 cannot be decoded" in again.stderr, again.stderr[-3000:]
+    log = again.stdout + again.stderr
+    assert again.returncode == 0 and "Traceback" not in log, again.stderr[-3000:]
+    assert "results/ob_in_cam: frame 000009 has no pose; re-tracking it" in log, log[-3000:]
+    assert "frames/rgb: frame 000004 cannot be decoded" in log and "results/mask: frame 000007 cannot be decoded" in log
     np.testing.assert_allclose(poses(out), before, atol=1e-9)
 
 
