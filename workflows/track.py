@@ -37,6 +37,7 @@ class TrackingActor:
         (info: what :func:`close_loops_offline` returns)."""
         store = RunStore.open(self.store_path)
         settings = json.loads(json.dumps(dataclasses.asdict(self.config), default=str))
+        settings["pgo"].pop("offline", None)  # the offline pass runs after tracking: it re-tracks nothing
         before = store.fingerprint("track")
         if before is not None and before != settings:
             keys = changed_keys(before, settings)
