@@ -62,6 +62,10 @@ class StoreError(GtrError):
     """The store is missing, of another schema version, or belongs to another sequence."""
 
 
+class IncompleteStoreError(StoreError):
+    """The store's creation was interrupted (its metadata is missing): safe to recreate."""
+
+
 @dataclass
 class RunStatus:
     """What a store holds: frames done per per-frame stage and the whole-run stages finished."""
@@ -146,7 +150,7 @@ class RunStore:
         group = zarr.open_group(path, mode=mode, zarr_format=3)
         missing = [name for name in REQUIRED_ATTRS if name not in group.attrs]
         if missing:
-            raise StoreError([Problem(path, f"incomplete run store (no {', '.join(missing)}: its creation was "
+            raise IncompleteStoreError([Problem(path, f"incomplete run store (no {', '.join(missing)}: its creation was "
                                             "interrupted); running gtr on this output again recreates it")])
         version = group.attrs.get("schema_version")
         if version != SCHEMA_VERSION:
@@ -163,11 +167,11 @@ class RunStore:
             if path.exists():
                 log.warning("%s: not a complete run store (no zarr.json); recreating it", path)
             return cls.create(path, frame_ids, height, width, K, gt_ob_in_cam, source)
-        group = zarr.open_group(path, mode="r", zarr_format=3)
-        if any(name not in group.attrs for name in REQUIRED_ATTRS):
+        try:
+            store = cls.open(path)
+        except IncompleteStoreError:
             log.warning("%s: incomplete run store (its creation was interrupted); recreating it", path)
             return cls.create(path, frame_ids, height, width, K, gt_ob_in_cam, source)
-        store = cls.open(path)
         store._restore_progress()
         if store.frame_ids != list(frame_ids) or (store.height, store.width) != (height, width) \
                 or not np.allclose(store.K, K):
