@@ -13,7 +13,7 @@ from omegaconf import DictConfig, OmegaConf
 from gtr.errors import GtrError
 from workflows import pipeline
 from workflows.pipeline import run_pipeline
-from workflows.runlock import RunLock, install_stop_handlers, interruption
+from workflows.runlock import RunLock, install_stop_handlers, interruption, raise_if_interrupted
 
 
 def report_error(error: GtrError) -> None:
@@ -42,6 +42,7 @@ def hydra_main(cfg: DictConfig) -> None:
         with RunLock(out_dir, wait=bool(cfg.get("wait", False))):
             write_run_config(out_dir, cfg)
             run_pipeline(cfg, out_dir)
+            raise_if_interrupted()  # a signal in the last stage is not a finished run
     except GtrError as error:
         report_error(error)
         sys.exit(2)

@@ -24,7 +24,7 @@ from gtr.metrics.report import evaluate_run
 from workflows.ingest import ingest_sequence
 from workflows.outputs import write_pose_outputs
 from workflows.reconstruct import reconstruct, write_report
-from workflows.runlock import install_stop_handlers
+from workflows.runlock import install_stop_handlers, raise_if_interrupted
 from workflows.runtime import actor_options, ensure_ray, remote_options
 from workflows.track import TrackingActor, tracker_config
 
@@ -33,7 +33,9 @@ current_stage = "start-up"  # the stage running now (named when a run is interru
 
 
 def _stage(name: str) -> float:
+    """Start stage ``name``: a stop signal swallowed in the stage before ends the run here."""
     global current_stage
+    raise_if_interrupted()
     current_stage = name
     return time.perf_counter()
 

@@ -69,8 +69,12 @@ class RunLock:
             self._file = None
 
 
-class Interrupted(BaseException):
-    """SIGINT or SIGTERM arrived; ``exit_code`` is 128 + the signal number (130, 143)."""
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM arrived; ``exit_code`` is 128 + the signal number (130, 143).
+
+    A ``KeyboardInterrupt`` so that code waiting in compiled loops (Ray's ``get``) reports it as an
+    interrupt instead of swallowing an unknown exception; :func:`raise_if_interrupted` catches the
+    signal at the next stage boundary should anything still swallow it."""
 
     def __init__(self, signum: int):
         super().__init__(signal.Signals(signum).name)
@@ -92,6 +96,12 @@ def interruption(error: BaseException) -> Interrupted | None:
     if isinstance(error, Interrupted):
         return error
     return Interrupted(received_signal) if received_signal is not None else None
+
+
+def raise_if_interrupted() -> None:
+    """Raise :class:`Interrupted` when a stop signal arrived earlier and was swallowed on its way up."""
+    if received_signal is not None:
+        raise Interrupted(received_signal)
 
 
 def install_stop_handlers() -> None:

@@ -80,6 +80,21 @@ def test_an_interrupt_stops_with_one_line_and_the_run_resumes(tmp_path, signum, 
         assert len(poses(out)) == 16
 
 
+def test_a_stop_signal_swallowed_on_its_way_up_still_ends_the_run_at_the_next_stage(monkeypatch):
+    """CI once saw SIGTERM land where something swallowed the exception: the run finished with exit 0."""
+    from workflows import pipeline, runlock
+
+    monkeypatch.setattr(runlock, "received_signal", None)
+    pipeline._stage("ingest")  # nothing arrived: no effect
+    try:
+        runlock._raise_interrupted(signal.SIGTERM, None)
+    except BaseException:  # noqa: BLE001 - what a careless library does
+        pass
+    with pytest.raises(KeyboardInterrupt) as stopped:
+        pipeline._stage("tracking")
+    assert runlock.interruption(stopped.value).exit_code == 143 and pipeline.current_stage == "ingest"
+
+
 def test_too_few_keyframes_is_one_error_line_and_no_empty_mesh(tmp_path):
     """A 2-frame sequence once ended in a traceback and a 'done' stage with an empty mesh.ply."""
     out = tmp_path / "run"
