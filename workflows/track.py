@@ -12,7 +12,7 @@ import numpy as np
 from tqdm import tqdm
 
 from gtr.pgo.loop import reexpress_poses
-from gtr.results import FLAG_LOST
+from gtr.results import FLAG_COAST_STOPPED, FLAG_LOST
 from gtr.tracking.tracker import OnlineTracker, TrackerConfig
 from storage.store import RunStore, changed_keys
 
@@ -110,7 +110,8 @@ def restore_from_store(tracker: OnlineTracker, store: RunStore, start: int) -> N
         streak += 1
     first = max(last + 1 - streak - tracker.history_length, 0)
     tracker.restore([(i, store.rgb(i), store.depth_m(i), results[i].mask, results[i].ob_in_cam) for i in keyframes],
-                    [results[i].ob_in_cam for i in range(first, last + 1)], lost_streak=streak)
+                    [results[i].ob_in_cam for i in range(first, last + 1)], lost_streak=streak,
+                    coast_stopped=bool(results[last].flags & FLAG_COAST_STOPPED))
     for index in range(last + 1, start):  # replay the frames since the last keyframe
         replayed = tracker.step(store.rgb(index), store.depth_m(index), store.mask(index), index=index)
         drift = np.abs(replayed.ob_in_cam - results[index].ob_in_cam).max()

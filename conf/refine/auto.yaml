@@ -15,6 +15,11 @@ spin_scan_step_deg: 0.5
 spin_scan_min_gain: 0.1
 spin_scan_min_distinct: 0.3
 spin_scan_min_samples: 30
+spin_print_frames: 8            # > 0: scan print images (divided by the median of this many keyframes)
+spin_print_static_tol: 0.3
+spin_print_min_gain: 0.05
+spin_scan_gap_deg: 16.0         # print images: against the latest keyframe turned this far back
+spin_scan_lookback: 20
 verify_geometry: true           # lost / re-localised poses checked against ICP from the prediction
 verify_fitness_margin: 0.05
 verify_rmse_ratio: 0.8
@@ -26,6 +31,7 @@ anchor_points_lost: 1000.0
 lost_anchor: unobservable        # lost frames hold the prediction only in the directions
 lost_observable_ratio: 0.05      # the geometry cannot see (eigenvalue share of JᵀJ below this), or in all
 coast_window: 25                 # unobservable: lost frames coast on the mean motion of this many poses
+coast_break_deg: 1.5             # a lost frame corrected by more than this outside the blind direction ends the coasting
 splat:
   mode: auto                     # icp | auto (when geometric complexity < complexity_threshold) | gs
   complexity_threshold: 0.008    # mean local curvature λ1/(λ1+λ2+λ3) of the keyframe's depth

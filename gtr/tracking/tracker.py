@@ -28,7 +28,7 @@ import open3d as o3d
 from scipy.spatial.transform import Rotation
 
 from gtr.geometry import canonical_first_pose, geodesic_deg, invert_pose, is_rigid, project, transform_points
-from gtr.results import (FLAG_DENSE, FLAG_GEOMETRY_OVERRULED, FLAG_GS_REFINED, FLAG_GS_REJECTED, FLAG_ICP_REJECTED, FLAG_LOST, FLAG_LOW_TEXTURE,
+from gtr.results import (FLAG_COAST_STOPPED, FLAG_DENSE, FLAG_GEOMETRY_OVERRULED, FLAG_GS_REFINED, FLAG_GS_REJECTED, FLAG_ICP_REJECTED, FLAG_LOST, FLAG_LOW_TEXTURE,
                          FLAG_MASK_PROPAGATED, FLAG_RELOCALISED, FrameResult)
 from gtr.tracking.features import (Keypoints, SiftDetector, appearance_complexity, corner_points, high_pass,
                                    informative_points,
@@ -38,6 +38,7 @@ from gtr.tracking.direct import (GeometricTarget, PhotometricTarget, align, blin
 from gtr.tracking.geometry3d import (ObjectModel, associate, frame_cloud, geometric_complexity, geometric_fit,
                                      icp_to_model, lift, propagate_mask, view_cosines)
 from gtr.tracking.matching import DenseMatcher, match_descriptors, track_points
+from gtr.tracking.print_image import mask_box, print_image, static_background
 from gtr.tracking.registration import register
 from gtr.splat.keyframes import KeyframeSplats, SplatRefineConfig
 from gtr.pgo.graph import EdgeMatches, optimise_pose_graph
@@ -83,6 +84,12 @@ class TrackerConfig:
     spin_scan_min_gain: float = 0.1         # ... kept when it lowers the cost by this share of the start's
     spin_scan_min_distinct: float = 0.3     # ... and lies this share below the scan's median cost
     spin_scan_min_samples: int = 30         # ... changed samples it needs
+    spin_print_frames: int = 8              # ... compares print images: each divided by the median of this many
+                                            #     recent keyframes (static shading removed); 0 = plain images
+    spin_print_static_tol: float = 0.3      # ... print images: drop samples the frame repeats at the same pixel
+    spin_print_min_gain: float = 0.05       # ... print images: the scan's answer lowers the cost by this share
+    spin_scan_gap_deg: float = 16.0         # ... print images: against the latest keyframe turned this far
+    spin_scan_lookback: int = 20            # ... among this many recent keyframes (else the last one)
     verify_geometry: bool = True            # lost / re-localised poses must fit the model as well as ICP does
     verify_fitness_margin: float = 0.05     # ... ICP from the prediction wins by this much more fitness
     verify_rmse_ratio: float = 0.8          # ... or, at equal fitness, by this ratio of inlier RMSE
@@ -96,6 +103,8 @@ class TrackerConfig:
     lost_anchor: str = "unobservable"       # lost frames: hold the prediction in unobservable | all directions
     lost_observable_ratio: float = 0.05     # ... unobservable: eigenvalue below this share of the largest
     coast_window: int = 25                  # ... unobservable: poses whose mean motion lost frames coast on
+    coast_break_deg: float = 1.5            # ... a geometric correction above this outside the blind direction
+                                            #     (the motion changed) stops the blind coasting (0 = never)
     relocalise_max_deviation_deg: float = 15.0
     refine_all_frames: bool = True          # ICP on every frame (the paper refines keyframes only)
     static_track_px: float = 1.0            # a track that moved less than this since its keyframe is "static"
@@ -137,6 +146,8 @@ class Keyframe:
     low_texture: bool
     geometric_complexity: float
     edge: EdgeMatches | None = None  # tracked matches from the previous keyframe (nodes: keyframe list indices)
+    gray: np.ndarray | None = None                # kept for the static background of print images
+    spin_target: PhotometricTarget | None = None  # samples of its print image (spin scan)
 
 
 @dataclass
@@ -155,6 +166,8 @@ class _Frame:
     timings: dict[str, float] = field(default_factory=dict)
     cloud: o3d.geometry.PointCloud | None = None  # the masked depth as a cloud, once refinement built it
     confidence: float = float("nan")
+    print_image: np.ndarray | None = None  # its print image, when the spin scan made one
+    blind_axis: np.ndarray | None = None   # unit camera-frame rotation axis the geometry could not see
     matches: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (kf px, kf depth m, frame px) used
 
 
@@ -171,6 +184,7 @@ class OnlineTracker:
         self.splats = KeyframeSplats(self.K, self.config.splat)
         self.history: list[np.ndarray] = []
         self._coasting: tuple[np.ndarray, np.ndarray] | None = None  # velocity kept while lost
+        self._coast_broken = False  # the observable motion changed during this lost streak
         self.frames_seen = 0
         # Frame-to-frame chain of the last keyframe's query points.
         self.chain_image: np.ndarray | None = None
@@ -246,12 +260,20 @@ class OnlineTracker:
                 if self._close_loop(frame):
                     pose = self.keyframes[-1].ob_in_cam.copy()
                 frame.timings["loop"] = (time.perf_counter() - mark) * 1000
-        if frame.flags & FLAG_LOST and self.config.lost_anchor == "unobservable" and len(self.history) >= 2:
-            if self._coasting is None:  # the longer window of tracked frames sets the coasting velocity
-                self._coasting = self._velocity(self.config.coast_window)
-        else:
-            self._coasting = None
+        lost = bool(frame.flags & FLAG_LOST)
+        if lost and self._coasting is not None and 0 < self.config.coast_break_deg < \
+                _observable_deg(pose @ invert_pose(predicted), frame.blind_axis):
+            self._coast_broken = True
         self.history.append(pose)
+        if lost and self.config.lost_anchor == "unobservable" and len(self.history) >= 3:
+            if self._coast_broken:  # no rotation known: the geometry corrects what it sees, the rest holds
+                self._coasting = (np.zeros(3), self._velocity(self.config.velocity_window)[1])
+                frame.flags |= FLAG_COAST_STOPPED
+            elif self._coasting is None:  # the longer window of tracked frames sets the coasting velocity
+                self._coasting = _mean_motion(self.history[:-1][-self.config.coast_window:])
+
+        else:
+            self._coasting, self._coast_broken = None, False
         self.history = self.history[-self.history_length:]
         return self._result(frame, pose, is_keyframe, complexity, start)
 
@@ -283,13 +305,14 @@ class OnlineTracker:
                    self.config.coast_window if self.config.lost_anchor == "unobservable" else 0)
 
     def restore(self, keyframes: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
-                recent_poses: list[np.ndarray], lost_streak: int = 0) -> None:
+                recent_poses: list[np.ndarray], lost_streak: int = 0, coast_stopped: bool = False) -> None:
         """Rebuild the state right after the last stored keyframe.
 
         ``keyframes``: ``(index, rgb, depth_m, mask, ob_in_cam)`` of every keyframe, in order;
         ``recent_poses``: the poses of the frames up to and including the last keyframe (the last
         ``history_length`` are kept); ``lost_streak``: how many of the last of them were lost frames (their
-        coasting velocity is re-derived from the poses before them, so pass those too).
+        coasting velocity is re-derived from the poses before them, so pass those too); ``coast_stopped``:
+        the last of them was flagged ``coast_stopped``.
         Then ``step`` the frames after the last keyframe again to reach the exact state of the run.
         """
         # The loop search starts afresh (its state is not stored): see the README's known limits.
@@ -301,6 +324,8 @@ class OnlineTracker:
         before = recent[:len(recent) - lost_streak]
         if lost_streak and self.config.lost_anchor == "unobservable" and len(before) >= 2:
             self._coasting = _mean_motion(before[-self.config.coast_window:])
+            if coast_stopped:
+                self._coasting, self._coast_broken = (np.zeros(3), self._velocity(self.config.velocity_window)[1]), True
         self.frames_seen = keyframes[-1][0] + 1 if keyframes else 0
 
     def _reset_keyframe_state(self) -> None:
@@ -512,8 +537,11 @@ class OnlineTracker:
                 # After a geometric round: a shift left in the start would read as spin.
                 axis = blind_rotation_axis(refined, geometric, cfg.lost_observable_ratio)
                 if axis is not None:
-                    refined, _ = spin_scan(refined, self.K, scan_target, frame.photo_image, axis, cfg.spin_scan_deg,
-                                           cfg.spin_scan_step_deg, cfg.photometric_blur_px[-1], cfg.spin_scan_min_gain,
+                    frame.blind_axis = axis[0]
+                    target, image, reference = self._spin_comparison(frame, refined, axis, keyframe, scan_target)
+                    gain = cfg.spin_scan_min_gain if reference is None else cfg.spin_print_min_gain
+                    refined, _ = spin_scan(refined, self.K, target, image, axis, cfg.spin_scan_deg,
+                                           cfg.spin_scan_step_deg, cfg.photometric_blur_px[-1], gain,
                                            cfg.spin_scan_min_distinct)
             result = align(refined, self.K, image_target, frame.photo_image, geometric, cfg.geometric_sigma_m,
                            levels, cfg.refine_iterations, anchors_obj=corners, anchor_points=anchor,
@@ -525,6 +553,57 @@ class OnlineTracker:
             frame.flags |= FLAG_ICP_REJECTED
             return pose
         return refined
+
+    def _spin_comparison(self, frame: _Frame, pose: np.ndarray, axis: tuple[np.ndarray, np.ndarray],
+                         keyframe: Keyframe, plain: PhotometricTarget
+                         ) -> tuple[PhotometricTarget, np.ndarray, Keyframe | None]:
+        """What the spin scan compares: the frame's print image with the print-image samples of a keyframe
+        turned ``spin_scan_gap_deg`` back (against a wider gap a small lag per frame cannot hide in the
+        scan's resolution) when print images apply, else ``plain`` with the frame's image; and that
+        keyframe (None for plain images)."""
+        cfg = self.config
+        if cfg.spin_print_frames <= 0 or keyframe is not self.keyframes[-1]:
+            return plain, frame.photo_image, None
+        printed = self._print_image(frame, pose, axis)
+        reference = self._spin_reference(pose)
+        if printed is None or reference.spin_target is None:
+            return plain, frame.photo_image, None
+        return drop_static_samples(reference.spin_target, printed, cfg.spin_print_static_tol), printed, reference
+
+    def _print_image(self, frame: _Frame, pose: np.ndarray, axis: tuple[np.ndarray, np.ndarray]
+                     ) -> np.ndarray | None:
+        """The frame's print image against the median of the last ``spin_print_frames`` keyframes, each
+        shifted so that a point of the spin axis (camera frame, at ``pose``) lands where it does in the
+        frame; None unless enough keyframes kept their grey image and each differs from ``pose`` by a
+        rotation about the axis (off-axis part under 3°: only a pure spin keeps the shading in place)."""
+        count = self.config.spin_print_frames
+        recent = [kf for kf in self.keyframes[-count:] if kf.gray is not None]
+        if len(recent) < max(3, count // 2):
+            return None
+        direction, on_axis_cam = axis
+        for kf in recent:
+            rotvec = Rotation.from_matrix(pose[:3, :3] @ kf.ob_in_cam[:3, :3].T).as_rotvec()
+            if np.degrees(np.linalg.norm(rotvec - (rotvec @ direction) * direction)) > 3.0:
+                return None
+        box = mask_box(frame.mask)
+        if box is None:
+            return None
+        on_axis_obj = transform_points(invert_pose(pose), on_axis_cam[None])
+        centre = project(on_axis_cam[None], self.K)[0]
+        shifts = [centre - project(transform_points(kf.ob_in_cam, on_axis_obj), self.K)[0] for kf in recent]
+        background = static_background([kf.gray for kf in recent] + [frame.gray], shifts + [np.zeros(2)], box)
+        frame.print_image = print_image(frame.gray, background, box, self.config.normalise_sigma_px)
+        return frame.print_image
+
+    def _spin_reference(self, pose: np.ndarray) -> Keyframe:
+        """The latest of the last ``spin_scan_lookback`` keyframes turned at least ``spin_scan_gap_deg``
+        from ``pose``, else the last keyframe."""
+        cfg = self.config
+        if cfg.spin_scan_gap_deg > 0:
+            for kf in reversed(self.keyframes[-cfg.spin_scan_lookback:]):
+                if geodesic_deg(kf.ob_in_cam[:3, :3], pose[:3, :3]) >= cfg.spin_scan_gap_deg:
+                    return kf
+        return self.keyframes[-1]
 
     def _edge_to(self, frame: _Frame, pose: np.ndarray) -> EdgeMatches | None:
         """Matches previous keyframe -> this one for the pose graph.
@@ -752,6 +831,11 @@ class OnlineTracker:
                       xyz, query_px, query_xyz, tensors,
                       sample_target(frame.photo_image, frame.depth_m, frame.mask, self.K, pose, cfg.photometric_points),
                       frame.low_texture, complexity, self._edge_to(frame, pose))
+        if cfg.spin_print_frames > 0 and cfg.spin_scan_deg > 0:
+            kf.gray = frame.gray
+            if frame.print_image is not None:
+                kf.spin_target = sample_target(frame.print_image, frame.depth_m, frame.mask, self.K, pose,
+                                               cfg.photometric_points)
         self.keyframes.append(kf)
         if feed_splats and (cfg.splat.applies(complexity) or (cfg.splat.mode == "auto" and not self.splats)):
             # Keyframes of smooth geometry (and the first one) feed the render-and-compare pool.
@@ -775,6 +859,14 @@ def _mean_motion(poses: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     motion = poses[-1] @ invert_pose(poses[0])  # camera-frame motion over the window
     rotvec = Rotation.from_matrix(motion[:3, :3]).as_rotvec() / steps
     return rotvec, (poses[-1][:3, 3] - poses[0][:3, 3]) / steps
+
+
+def _observable_deg(motion: np.ndarray, blind_axis: np.ndarray | None) -> float:
+    """Rotation of the 4x4 ``motion`` (degrees), without its component about the unit ``blind_axis``."""
+    rotvec = Rotation.from_matrix(motion[:3, :3]).as_rotvec()
+    if blind_axis is not None:
+        rotvec = rotvec - (rotvec @ blind_axis) * blind_axis
+    return float(np.degrees(np.linalg.norm(rotvec)))
 
 
 def _unique_points(points: np.ndarray, min_distance_px: float = 2.0) -> np.ndarray:

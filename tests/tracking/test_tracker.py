@@ -110,6 +110,25 @@ def test_lost_frames_coast_on_the_spin_and_follow_the_geometry(can_turn_sequence
         TrackerConfig(lost_anchor="some")
 
 
+def test_a_restored_stopped_coast_predicts_no_rotation_and_the_recent_shift():
+    """Resuming inside a lost streak whose coasting stopped (``coast_stopped``): the blind rotation holds
+    (zero) and the centre keeps the recent displacement; without the flag, the streak coasts on the
+    velocity of the poses before it."""
+    from gtr.geometry import make_pose, rotation_about
+
+    config = TrackerConfig(coast_break_deg=1.5)
+    poses = [make_pose(rotation_about([0, 1, 0], np.radians(4.0 * i)), np.array([0.001 * i, 0.0, 0.5]))
+             for i in range(30)]
+    stopped = OnlineTracker(np.diag([500.0, 500.0, 1.0]), config)
+    stopped.restore([], poses, lost_streak=3, coast_stopped=True)
+    prediction = stopped.predict()
+    assert geodesic_deg(prediction[:3, :3], poses[-1][:3, :3]) < 1e-9
+    np.testing.assert_allclose(prediction[:3, 3], poses[-1][:3, 3] + [0.001, 0, 0], atol=1e-9)
+    coasting = OnlineTracker(np.diag([500.0, 500.0, 1.0]), config)
+    coasting.restore([], poses, lost_streak=3)
+    assert abs(geodesic_deg(coasting.predict()[:3, :3], poses[-1][:3, :3]) - 4.0) < 1e-6
+
+
 def test_confidence_is_high_on_a_tracked_box(box_sequence):
     _, results = track(box_sequence)
     confidence = np.array([r.confidence for r in results])

@@ -105,3 +105,46 @@ def test_offline_loop_closure_rewrites_the_poses_once_and_forgets_the_stale_mesh
     again = TrackingActor(str(store_path), offline).run(progress=False)      # done once: not replayed
     assert again["offline_pgo"] is None
     np.testing.assert_array_equal(RunStore.open(store_path).poses(), corrected)
+
+
+def test_print_images_hold_a_sparse_print_can_and_a_stopped_coast_resumes_identically(tmp_path):
+    """A can with a few sparse marks (randomised development seed 1000, 640x480: its marks are 1–2 px at
+    320x240) turning 4° per frame, then tilting. The spin scan on print images (static shading divided
+    out) keeps the turn's rate, and the coasting stops when the tilt begins; plain images, as before,
+    under-turn. Stopped inside the stopped coast, the run resumes to the same poses."""
+    from gtr.metrics.pose import evaluate_poses
+    from gtr.results import FLAG_COAST_STOPPED
+
+    spec = SynthSpec(object="can", frames=80, seed=1000, variety="random",
+                     trajectory=TurntableTrajectory(turn_deg=240.0, tilt_deg=60.0))
+    seq_dir = generate_sequence(spec, tmp_path / "seq", progress=False)
+    config = dataclasses.asdict(TrackerConfig())
+    reference = tmp_path / "reference.zarr"
+    ingest_sequence(str(seq_dir), str(reference), progress=False)
+    TrackingActor(str(reference), config).run(progress=False)
+    store = RunStore.open(reference, mode="r")
+    import trimesh
+
+    from gtr.io.sequence import open_sequence
+
+    seq = open_sequence(seq_dir)
+    vertices = np.asarray(trimesh.load(seq.gt_mesh_path, force="mesh").vertices)
+    now = evaluate_poses(store.poses(), seq.gt_poses(), vertices).R_err_deg
+    plain = OnlineTracker(seq.K, TrackerConfig(spin_print_frames=0, coast_break_deg=0.0))
+    before = np.stack([plain.step(seq.rgb(i), seq.depth_m(i), seq.mask(i)).ob_in_cam for i in range(len(seq))])
+    was = evaluate_poses(before, seq.gt_poses(), vertices).R_err_deg
+    assert now < 45.0 and was > 55.0, (now, was)  # measured 35.9 and 63.8
+
+    stopped = [i for i in range(len(seq)) if store.result(i).flags & FLAG_COAST_STOPPED]
+    assert stopped, "the tilt did not stop the coasting"
+    stop = stopped[0] + 1
+    partial = tmp_path / "partial.zarr"
+    ingest_sequence(str(seq_dir), str(partial), progress=False)
+    resumed = RunStore.open(partial)
+    tracker = OnlineTracker(resumed.K, TrackerConfig(**config))
+    for index in range(stop):
+        resumed.write_result(index, tracker.step(resumed.rgb(index), resumed.depth_m(index), resumed.mask(index),
+                                                 index=index))
+    summary = TrackingActor(str(partial), config).run(progress=False)
+    assert summary["resumed_at"] == stop
+    np.testing.assert_allclose(RunStore.open(partial).poses(), store.poses(), atol=1e-6)
