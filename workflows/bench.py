@@ -23,13 +23,12 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-import trimesh
 import yaml
 
 from gtr.io.sequence import open_sequence
 from gtr.geometry import geodesic_deg
 from gtr.metrics.pose import align_first_frame, evaluate_poses
-from gtr.metrics.report import model_points
+from gtr.metrics.report import load_gt_mesh, model_points
 from gtr.synth.generate import SynthSpec, generate_sequence
 from gtr.synth.objects import PROCEDURAL_OBJECTS
 from gtr.tracking.odometry import OdometryBaseline
@@ -100,7 +99,7 @@ def baseline(sequence: Path) -> dict:
     start = time.perf_counter()
     poses = np.stack([odometry.step(seq.rgb(i), seq.depth_m(i), seq.mask(i)) for i in range(len(seq))])
     seconds = time.perf_counter() - start
-    gt_mesh = trimesh.load(seq.gt_mesh_path, force="mesh") if seq.gt_mesh_path else None
+    gt_mesh = load_gt_mesh(seq.gt_mesh_path)
     metrics = evaluate_poses(poses, seq.gt_poses(), model_points(seq, gt_mesh)).summary()
     metrics["fps"] = len(seq) / seconds
     return metrics

@@ -26,12 +26,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import trimesh
 
 from gtr.geometry import invert_pose
 from gtr.io.sequence import Sequence, open_sequence
 from gtr.metrics.pose import evaluate_poses
-from gtr.metrics.report import model_points
+from gtr.metrics.report import load_gt_mesh, model_points
 from gtr.metrics.shape import evaluate_shape
 from gtr.recon.tsdf import TsdfConfig, fuse_tsdf
 from gtr.results import FLAG_LOST, FLAG_RELOCALISED
@@ -141,7 +140,7 @@ def _mesh_metrics(seq: Sequence, frames: list[int], poses: np.ndarray, masks, gt
 
 
 def evaluate_case(seq: Sequence, poses: np.ndarray, frames: list[int], masks=None) -> dict:
-    gt_mesh = trimesh.load(seq.gt_mesh_path, force="mesh") if seq.gt_mesh_path else None
+    gt_mesh = load_gt_mesh(seq.gt_mesh_path)
     metrics = evaluate_poses(poses, seq.gt_poses(), model_points(seq, gt_mesh))
     row = {k: v for k, v in metrics.summary().items() if k in ("R_err_deg", "T_err_mm", "ADD_auc", "ADDS_auc")}
     row["R_per_frame"] = [round(float(e), 4) for e in metrics.per_frame["R_err_deg"]]

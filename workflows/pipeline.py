@@ -117,11 +117,16 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
 
     if seq.has_gt_poses:
         mark = _stage("evaluation")
-        metrics = evaluate_run(out_dir, seq.root)
+        try:
+            metrics = evaluate_run(out_dir, seq.root)
+        except Exception as error:  # noqa: BLE001 - a late stage never throws away what earlier ones wrote
+            log.warning("evaluation failed (%s: %s); report and timings are still written", type(error).__name__,
+                        str(error).splitlines()[0] if str(error) else "no detail")
+        else:
+            shape = f", CD {metrics['CD_mm']:.2f} mm, F {metrics['F_score']:.3f}" if "CD_mm" in metrics else ""
+            log.info("metrics: R_err %.2f deg, T_err %.2f mm, ADD-S AUC %.1f%s", metrics["R_err_deg"],
+                     metrics["T_err_mm"], metrics["ADDS_auc"], shape)
         timings["eval_s"] = time.perf_counter() - mark
-        shape = f", CD {metrics['CD_mm']:.2f} mm, F {metrics['F_score']:.3f}" if "CD_mm" in metrics else ""
-        log.info("metrics: R_err %.2f deg, T_err %.2f mm, ADD-S AUC %.1f%s", metrics["R_err_deg"],
-                 metrics["T_err_mm"], metrics["ADDS_auc"], shape)
     mark = _stage("report")
     gt = seq.gt_poses() if seq.has_gt_poses else None
     ray.get(ray.remote(**remote_options(cfg.ray))(write_report).remote(str(store_path), str(out_dir), gt))

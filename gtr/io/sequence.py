@@ -5,7 +5,7 @@
     seq/masks/<id>.png          uint8, >0 = object (frame 0 required)
     seq/cam_K.txt               3x3 intrinsics
     seq/annotated_poses/<id>.txt  optional GT ob_in_cam 4x4
-    seq/gt_mesh.ply             optional GT mesh (GT object frame)
+    seq/gt_mesh.ply             optional GT mesh (GT object frame; .obj, .stl, .off, .glb too, textured or not)
 
 ``open_sequence`` validates everything once, up front, and raises a ``SequenceError`` listing one
 problem per line; plausible-but-suspicious inputs (depth that looks like metres or 1/10 mm) become
@@ -23,6 +23,7 @@ import numpy as np
 from gtr.errors import Problem, SequenceError
 
 RGB_SUFFIXES = (".png", ".jpg", ".jpeg")
+GT_MESH_FORMATS = ("ply", "obj", "stl", "off", "glb")  # gt_mesh.<ext>, the first found
 DEPTH_SCALE_MM = 1000.0  # depth PNG units per metre
 # A median valid depth outside this range (in stored units) suggests wrong units:
 # below it the file is probably in metres or centimetres, above it probably in 1/10 mm.
@@ -203,7 +204,8 @@ def open_sequence(root: str | Path, check_images: bool = True) -> Sequence:
                 _check_pose_file(path, problems)
     if problems:
         raise SequenceError(problems)
-    mesh = root / "gt_mesh.ply"
+    mesh = next((root / f"gt_mesh.{ext}" for ext in GT_MESH_FORMATS if (root / f"gt_mesh.{ext}").is_file()),
+                root / "gt_mesh.ply")
     return Sequence(
         root=root,
         frame_ids=frame_ids,

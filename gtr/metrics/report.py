@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from gtr.metrics.pose import evaluate_poses
 from gtr.metrics.shape import evaluate_shape, sample_surface
 
 MODEL_POINTS = 2000
+log = logging.getLogger("gtr")
 
 
 def read_pose_folder(folder: Path, frame_ids: list[str]) -> np.ndarray:
@@ -35,6 +37,24 @@ def write_pose_folder(folder: Path, frame_ids: list[str], poses: np.ndarray) -> 
     folder.mkdir(parents=True, exist_ok=True)
     for fid, pose in zip(frame_ids, poses):
         np.savetxt(folder / f"{fid}.txt", pose, fmt="%.10f")
+
+
+def load_gt_mesh(path: Path | None) -> trimesh.Trimesh | None:
+    """The GT mesh at ``path`` (any format trimesh reads, textured or not), or None — with one warning
+    line naming the file — when it cannot be read or has no faces: pose metrics then sample frame 0's
+    depth instead, and shape metrics are skipped."""
+    if path is None:
+        return None
+    try:
+        mesh = trimesh.load(path, force="mesh")
+    except Exception as error:  # noqa: BLE001 - any reader failure is the same for the user
+        log.warning("%s: cannot read the GT mesh (%s: %s); shape metrics skipped", path, type(error).__name__,
+                    str(error).splitlines()[0] if str(error) else "no detail")
+        return None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        log.warning("%s: the GT mesh has no faces; shape metrics skipped", path)
+        return None
+    return mesh
 
 
 def model_points(seq: Sequence, gt_mesh: trimesh.Trimesh | None) -> np.ndarray:
@@ -58,7 +78,7 @@ def evaluate_run(run_dir: str | Path, sequence: str | Path, write: bool = True) 
     if not pose_dir.is_dir():
         raise GtrError([Problem(pose_dir, "missing folder of predicted poses")])
     pred = read_pose_folder(pose_dir, seq.frame_ids)
-    gt_mesh = trimesh.load(seq.gt_mesh_path, force="mesh") if seq.gt_mesh_path else None
+    gt_mesh = load_gt_mesh(seq.gt_mesh_path)
     metrics: dict = {"sequence": str(seq.root), "frames": len(seq)}
     poses = evaluate_poses(pred, gt, model_points(seq, gt_mesh))
     metrics.update(poses.summary())

@@ -187,3 +187,44 @@ def test_changed_settings_or_inputs_redo_the_stages_they_feed(tmp_path):
         replaced.stdout + replaced.stderr, replaced.stderr[-3000:]
     store = RunStore.open(out / "run.zarr", mode="r")
     np.testing.assert_array_equal(store.rgb(5), store.rgb(4))
+
+
+def test_a_textured_gt_mesh_is_read_and_an_unreadable_one_is_one_warning(sequence_copy, tmp_path, caplog):
+    """A GT mesh with texture coordinates once crashed evaluation (trimesh needed Pillow) after tracking and
+    reconstruction had finished, and nothing after it was written."""
+    import logging
+
+    import trimesh
+    from PIL import Image
+
+    from gtr.geometry import canonical_first_pose, invert_pose
+    from gtr.io.sequence import open_sequence
+    from gtr.metrics.report import evaluate_run, write_pose_folder
+
+    seq = open_sequence(sequence_copy)
+    gt = seq.gt_poses()
+    obj_from_gt = invert_pose(canonical_first_pose(seq.depth_m(0), seq.K, seq.mask(0))) @ gt[0]
+    run = tmp_path / "run"
+    write_pose_folder(run / "ob_in_cam", seq.frame_ids, gt @ invert_pose(obj_from_gt))
+    plain = trimesh.load(sequence_copy / "gt_mesh.ply", force="mesh")
+    mesh = plain.copy()
+    mesh.apply_transform(obj_from_gt)
+    mesh.export(run / "mesh.ply")
+
+    uv = np.random.default_rng(0).uniform(0, 1, (len(plain.vertices), 2))
+    textured = trimesh.Trimesh(plain.vertices, plain.faces, process=False, visual=trimesh.visual.TextureVisuals(
+        uv=uv, image=Image.fromarray(np.full((8, 8, 3), 200, np.uint8))))
+    (sequence_copy / "gt_mesh.ply").unlink()
+    textured.export(sequence_copy / "gt_mesh.obj")  # obj + mtl + png
+    assert (sequence_copy / "material.mtl").is_file() or list(sequence_copy.glob("*.mtl"))
+    metrics = evaluate_run(run, sequence_copy)
+    assert metrics["R_err_deg"] < 1e-3 and metrics["CD_mm"] < 0.01
+
+    (sequence_copy / "gt_mesh.obj").unlink()
+    (sequence_copy / "gt_mesh.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 9\n")
+    with caplog.at_level(logging.WARNING, logger="gtr"):
+        metrics = evaluate_run(run, sequence_copy)
+    assert metrics["R_err_deg"] < 1e-3 and "CD_mm" not in metrics  # pose metrics from frame 0's depth
+    warnings = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
+    assert len(warnings) == 1 and "cannot read the GT mesh" in warnings[0] and "gt_mesh.ply" in warnings[0], warnings
+    assert json.loads((run / "metrics.json").read_text())["R_err_deg"] == metrics["R_err_deg"]
