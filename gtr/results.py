@@ -16,11 +16,13 @@ FLAG_GS_REFINED = 64        # keyframe pose refined by 3DGS render-and-compare (
 FLAG_GS_REJECTED = 128      # 3DGS render-and-compare ran but its correction was rejected
 FLAG_GEOMETRY_OVERRULED = 256  # a lost / re-localised pose fitted the model worse than ICP from the prediction
 FLAG_COAST_STOPPED = 512    # lost, and the visible motion changed in the streak: the blind rotation no longer coasts
+FLAG_ABSENT = 1024          # the object is not in view (too few masked depth pixels): the pose is held
 
 FLAG_NAMES = {FLAG_LOW_TEXTURE: "low_texture", FLAG_MASK_PROPAGATED: "mask_propagated",
               FLAG_RELOCALISED: "relocalised", FLAG_LOST: "lost", FLAG_ICP_REJECTED: "icp_rejected",
               FLAG_DENSE: "dense", FLAG_GS_REFINED: "gs_refined", FLAG_GS_REJECTED: "gs_rejected",
-              FLAG_GEOMETRY_OVERRULED: "geometry_overruled", FLAG_COAST_STOPPED: "coast_stopped"}
+              FLAG_GEOMETRY_OVERRULED: "geometry_overruled", FLAG_COAST_STOPPED: "coast_stopped",
+              FLAG_ABSENT: "absent"}
 
 
 def flag_names(flags: int) -> list[str]:

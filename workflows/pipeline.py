@@ -110,6 +110,9 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
         timings["track_fps"] = tracked["tracked"] / timings["track_s"]
     log.info("tracked %d frames (%.1f s), %d keyframes, flags %s", tracked["tracked"], timings["track_s"],
              summary["keyframes"], summary["flags"] or "none")
+    if summary["flags"].get("absent"):
+        log.warning("%d frames without the object in view: their poses are held (flag absent in frames.csv)",
+                    summary["flags"]["absent"])
 
     mark = _stage("reconstruction")
     timings.update(reconstruct(store_path, out_dir, _plain(cfg.recon), cfg.ray, bool(cfg.progress)))

@@ -12,7 +12,7 @@ import numpy as np
 from tqdm import tqdm
 
 from gtr.pgo.loop import reexpress_poses
-from gtr.results import FLAG_COAST_STOPPED, FLAG_LOST
+from gtr.results import FLAG_ABSENT, FLAG_COAST_STOPPED, FLAG_LOST
 from gtr.tracking.tracker import OnlineTracker, TrackerConfig
 from storage.store import RunStore, changed_keys
 
@@ -109,6 +109,9 @@ def restore_from_store(tracker: OnlineTracker, store: RunStore, start: int) -> N
     while streak <= last and results[last - streak].flags & FLAG_LOST:
         streak += 1
     first = max(last + 1 - streak - tracker.history_length, 0)
+    absent = [i for i in range(first, last + 1) if results[i].flags & FLAG_ABSENT]
+    if absent:  # the history restarted when the object came back
+        first = absent[-1] + 1
     tracker.restore([(i, store.rgb(i), store.depth_m(i), results[i].mask, results[i].ob_in_cam) for i in keyframes],
                     [results[i].ob_in_cam for i in range(first, last + 1)], lost_streak=streak,
                     coast_stopped=bool(results[last].flags & FLAG_COAST_STOPPED))

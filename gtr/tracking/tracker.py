@@ -28,7 +28,7 @@ import open3d as o3d
 from scipy.spatial.transform import Rotation
 
 from gtr.geometry import canonical_first_pose, geodesic_deg, invert_pose, is_rigid, project, transform_points
-from gtr.results import (FLAG_COAST_STOPPED, FLAG_DENSE, FLAG_GEOMETRY_OVERRULED, FLAG_GS_REFINED, FLAG_GS_REJECTED, FLAG_ICP_REJECTED, FLAG_LOST, FLAG_LOW_TEXTURE,
+from gtr.results import (FLAG_ABSENT, FLAG_COAST_STOPPED, FLAG_DENSE, FLAG_GEOMETRY_OVERRULED, FLAG_GS_REFINED, FLAG_GS_REJECTED, FLAG_ICP_REJECTED, FLAG_LOST, FLAG_LOW_TEXTURE,
                          FLAG_MASK_PROPAGATED, FLAG_RELOCALISED, FrameResult)
 from gtr.tracking.features import (Keypoints, SiftDetector, appearance_complexity, corner_points, high_pass,
                                    informative_points,
@@ -99,6 +99,8 @@ class TrackerConfig:
     complexity_radius_m: float = 0.01
     relocalise_candidates: int = 4
     min_keyframe_pixels: int = 200          # a frame with less masked depth never becomes a keyframe
+    min_object_pixels: int = 100            # a frame with less masked depth is absent (object out of view) ...
+    min_propagated_share: float = 0.25      # ... and so is a propagated mask under this share of the last keyframe's
     velocity_window: int = 5                # poses averaged by the constant-velocity prediction
     lost_anchor: str = "unobservable"       # lost frames: hold the prediction in unobservable | all directions
     lost_observable_ratio: float = 0.05     # ... unobservable: eigenvalue below this share of the largest
@@ -185,6 +187,8 @@ class OnlineTracker:
         self.history: list[np.ndarray] = []
         self._coasting: tuple[np.ndarray, np.ndarray] | None = None  # velocity kept while lost
         self._coast_broken = False  # the observable motion changed during this lost streak
+        self._absent_since: int | None = None       # first frame of the current out-of-view streak
+        self._last_seen: np.ndarray | None = None   # camera-frame centroid of the last frame's object points
         self.frames_seen = 0
         # Frame-to-frame chain of the last keyframe's query points.
         self.chain_image: np.ndarray | None = None
@@ -213,11 +217,22 @@ class OnlineTracker:
 
         predicted = self.predict()
         flags = 0
-        if mask is None or not mask.any():
+        given = mask is not None and bool(mask.any())
+        if not given:
             mask = propagate_mask(depth_m, self.K, self.model.points, predicted)
             flags |= FLAG_MASK_PROPAGATED
+        if self._out_of_view(depth_m, mask, given):
+            return self._absent(index, mask, flags, start)
+        returning = self._absent_since is not None
+        if returning:
+            predicted = self._reacquisition_start(depth_m, mask)
         frame = self._prepare(rgb, depth_m, mask, flags)
         last = self.keyframes[-1]
+        if returning:  # its rotation is unknown: the keyframes, not the held pose, say where it is
+            found = self._reacquire(frame, predicted)
+            if found is not None:
+                predicted = found
+                frame.flags |= FLAG_RELOCALISED
         dense = self._use_dense(frame)
         if dense and self.config.mode == "auto" and self.chain_alive.sum() >= 3 * self.config.min_inliers:
             dense = False  # low texture by the count, but enough live query tracks: they are more precise
@@ -264,6 +279,9 @@ class OnlineTracker:
         if lost and self._coasting is not None and 0 < self.config.coast_break_deg < \
                 _observable_deg(pose @ invert_pose(predicted), frame.blind_axis):
             self._coast_broken = True
+        if returning:  # the motion before the absence says nothing about the motion after it
+            self.history, self._absent_since = [], None
+        self._last_seen = _object_centroid(depth_m, frame.mask, self.K)
         self.history.append(pose)
         if lost and self.config.lost_anchor == "unobservable" and len(self.history) >= 3:
             if self._coast_broken:  # no rotation known: the geometry corrects what it sees, the rest holds
@@ -276,6 +294,38 @@ class OnlineTracker:
             self._coasting, self._coast_broken = None, False
         self.history = self.history[-self.history_length:]
         return self._result(frame, pose, is_keyframe, complexity, start)
+
+    def _out_of_view(self, depth_m: np.ndarray, mask: np.ndarray, given: bool) -> bool:
+        """Too little of the object to track: fewer than ``min_object_pixels`` masked depth pixels, or a
+        propagated mask under ``min_propagated_share`` of the last keyframe's (the model projected where
+        the object was finds only what lies around it)."""
+        pixels = int(np.count_nonzero(mask & (depth_m > 0)))
+        if pixels < self.config.min_object_pixels:
+            return True
+        last = self.keyframes[-1]
+        return not given and pixels < self.config.min_propagated_share * np.count_nonzero(last.mask & (last.depth_m > 0))
+
+    def _absent(self, index: int, mask: np.ndarray, flags: int, start: float) -> FrameResult:
+        """The object is out of view: hold the last pose (flag ``absent``), stop any coasting, and
+        re-acquire when it returns (:meth:`_reacquisition_start`)."""
+        pose = self.history[-1].copy()
+        if self._absent_since is None:
+            self._absent_since = index
+        self._coasting, self._coast_broken = None, False
+        self.history = (self.history + [pose])[-self.history_length:]
+        return FrameResult(ob_in_cam=pose, keyframe=False, flags=flags | FLAG_ABSENT, mask=mask, confidence=0.0,
+                           timings_ms={"total": (time.perf_counter() - start) * 1000})
+
+    def _reacquisition_start(self, depth_m: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """The start of the first frame after an absence: the held pose moved by the shift of the object
+        points' centroid since the object was last seen (its rotation is unknown: kept). The history
+        restarts there, so the motion check and the prediction judge from it."""
+        pose = self.history[-1].copy()
+        now = _object_centroid(depth_m, mask, self.K)
+        if now is not None and self._last_seen is not None:
+            pose[:3, 3] += now - self._last_seen
+        self.history = [pose]
+        return pose
 
     def predict(self) -> np.ndarray:
         """Constant-velocity prediction of the next pose: the mean per-frame motion over the last
@@ -327,6 +377,9 @@ class OnlineTracker:
             if coast_stopped:
                 self._coasting, self._coast_broken = (np.zeros(3), self._velocity(self.config.velocity_window)[1]), True
         self.frames_seen = keyframes[-1][0] + 1 if keyframes else 0
+        self._absent_since = None
+        if self.keyframes:
+            self._last_seen = _object_centroid(self.keyframes[-1].depth_m, self.keyframes[-1].mask, self.K)
 
     def _reset_keyframe_state(self) -> None:
         """Empty keyframe pool, fused model, 3DGS pool, pose history and loop search."""
@@ -475,6 +528,58 @@ class OnlineTracker:
                         <= self.config.relocalise_max_deviation_deg:
                     return pose
         return None
+
+    def _reacquire(self, frame: _Frame, start: np.ndarray) -> np.ndarray | None:
+        """The object's pose when it comes back into view: SIFT matches against every keyframe registered,
+        the answer with most inliers (at least twice ``min_inliers``); failing that (low texture), plain
+        ICP of the model from ``start`` turned by up to ±90° about each camera axis, the best fit
+        (:meth:`_reacquire_geometric`). None if neither finds the object."""
+        best = self._reacquire_appearance(frame)
+        if best is None:
+            best = self._reacquire_geometric(frame, start)
+        if best is not None:
+            self.history = [best]  # the motion check judges from here
+        return best
+
+    def _reacquire_geometric(self, frame: _Frame, start: np.ndarray) -> np.ndarray | None:
+        cfg = self.config
+        if frame.cloud is None:
+            frame.cloud = frame_cloud(frame.depth_m, self.K, frame.mask, cfg.voxel_m)
+        if len(frame.cloud.points) < 50 or len(self.model) < 50:
+            return None
+        points = np.asarray(frame.cloud.points)
+        centre = start[:3, 3]
+        best, best_score = None, (cfg.icp_min_fitness, 0.0)
+        for axis in np.eye(3):
+            for angle in (0.0, 15.0, -15.0, 30.0, -30.0, 45.0, -45.0, 60.0, -60.0, 90.0, -90.0):
+                if angle == 0.0 and axis[0] != 1.0:
+                    continue  # the unturned start once
+                turn = np.eye(4)
+                turn[:3, :3] = Rotation.from_rotvec(np.radians(angle) * axis).as_matrix()
+                turn[:3, 3] = centre - turn[:3, :3] @ centre
+                pose = icp_to_model(frame.cloud, self.model, turn @ start, cfg.icp_distances_m)
+                if not is_rigid(pose, atol=1e-5):
+                    continue
+                fit, rmse = geometric_fit(points, self.model, pose, cfg.icp_distances_m[-1])
+                if (fit, -rmse) > best_score:
+                    best, best_score = pose, (fit, -rmse)
+        return best
+
+    def _reacquire_appearance(self, frame: _Frame) -> np.ndarray | None:
+        if len(frame.keypoints) < self.config.min_inliers:
+            return None
+        dst_all, ok_all = lift(frame.keypoints.points, frame.depth_m, self.K)
+        best, best_inliers = None, 0
+        for kf in self.keyframes:
+            pairs = match_descriptors(kf.keypoints.descriptors, frame.keypoints.descriptors)
+            if len(pairs) < self.config.min_inliers:
+                continue
+            pairs = pairs[ok_all[pairs[:, 1]]]
+            result = register(kf.keypoints_xyz[pairs[:, 0]], dst_all[pairs[:, 1]], noise_bound=self.config.noise_bound_m,
+                              min_inliers=2 * self.config.min_inliers)
+            if result.success and len(result.inliers) > best_inliers:
+                best, best_inliers = result.transformation @ kf.ob_in_cam, len(result.inliers)
+        return best
 
     def _refine(self, frame: _Frame, pose: np.ndarray) -> np.ndarray:
         """ICP-style rounds on the keyframe model — associate at the current estimate, then one joint
@@ -859,6 +964,16 @@ def _mean_motion(poses: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     motion = poses[-1] @ invert_pose(poses[0])  # camera-frame motion over the window
     rotvec = Rotation.from_matrix(motion[:3, :3]).as_rotvec() / steps
     return rotvec, (poses[-1][:3, 3] - poses[0][:3, 3]) / steps
+
+
+def _object_centroid(depth_m: np.ndarray, mask: np.ndarray, K: np.ndarray, stride: int = 4) -> np.ndarray | None:
+    """Camera-frame centroid (metres) of the masked depth pixels (every ``stride``-th), or None."""
+    v, u = np.nonzero(mask & (depth_m > 0))
+    if len(u) == 0:
+        return None
+    v, u = v[::stride], u[::stride]
+    z = depth_m[v, u]
+    return np.array([np.mean((u - K[0, 2]) * z / K[0, 0]), np.mean((v - K[1, 2]) * z / K[1, 1]), np.mean(z)])
 
 
 def _observable_deg(motion: np.ndarray, blind_axis: np.ndarray | None) -> float:

@@ -52,13 +52,20 @@ def test_first_mask_only(box_sequence):
     assert min(iou) > 0.85
 
 
-def test_a_broken_frame_is_flagged_lost_and_stays_rigid(box_sequence):
+def test_a_broken_frame_is_flagged_and_stays_rigid(box_sequence):
+    """No depth inside the mask: nothing of the object to track, so the frame is absent (pose held);
+    black colour with depth is lost (the prediction, refined by the geometry)."""
+    from gtr.results import FLAG_ABSENT
+
     seq = box_sequence
     tracker = OnlineTracker(seq.K)
     for i in range(4):
-        tracker.step(seq.rgb(i), seq.depth_m(i), seq.mask(i))
+        last = tracker.step(seq.rgb(i), seq.depth_m(i), seq.mask(i))
     blank = tracker.step(np.zeros_like(seq.rgb(4)), np.zeros_like(seq.depth_m(4)), seq.mask(4))
-    assert blank.flags & FLAG_LOST and is_rigid(blank.ob_in_cam, atol=1e-6)
+    assert blank.flags & FLAG_ABSENT and not blank.flags & FLAG_LOST
+    np.testing.assert_array_equal(blank.ob_in_cam, last.ob_in_cam)
+    dark = tracker.step(np.zeros_like(seq.rgb(4)), seq.depth_m(4), seq.mask(4))
+    assert dark.flags & FLAG_LOST and is_rigid(dark.ob_in_cam, atol=1e-6)
     after = tracker.step(seq.rgb(5), seq.depth_m(5), seq.mask(5))
     assert np.all(np.isfinite(after.ob_in_cam)) and is_rigid(after.ob_in_cam, atol=1e-6)
 

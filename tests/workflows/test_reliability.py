@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -228,3 +229,81 @@ def test_a_textured_gt_mesh_is_read_and_an_unreadable_one_is_one_warning(sequenc
     warnings = [r.getMessage() for r in caplog.records if r.levelno >= logging.WARNING]
     assert len(warnings) == 1 and "cannot read the GT mesh" in warnings[0] and "gt_mesh.ply" in warnings[0], warnings
     assert json.loads((run / "metrics.json").read_text())["R_err_deg"] == metrics["R_err_deg"]
+
+
+def _blank(seq_dir: Path, frames: range, keep_masks: bool) -> None:
+    """The object out of view in ``frames``: black colour, no depth, and an empty mask file (or none)."""
+    import cv2
+
+    for i in frames:
+        name = f"{i:06d}.png"
+        shape = cv2.imread(str(seq_dir / "depth" / name), cv2.IMREAD_UNCHANGED).shape
+        cv2.imwrite(str(seq_dir / "rgb" / name), np.zeros((*shape, 3), np.uint8))
+        cv2.imwrite(str(seq_dir / "depth" / name), np.zeros(shape, np.uint16))
+        if keep_masks:
+            cv2.imwrite(str(seq_dir / "masks" / name), np.zeros(shape, np.uint8))
+        else:
+            (seq_dir / "masks" / name).unlink()
+
+
+@pytest.mark.parametrize("obj, keep_masks", [("box", True), ("drill", False)])
+def test_an_object_out_of_view_is_absent_then_reacquired(tmp_path, obj, keep_masks):
+    """Frames 10–15 blank once drifted the translation ~18 mm per frame and left it 134–171 mm off after
+    the object came back, with exit 0 and no warning. Now they are flagged absent with the pose held, and
+    the object is found again from the keyframes (SIFT for the textured box, ICP hypotheses for the drill)
+    although it turned ~25° unseen."""
+    import trimesh
+
+    from gtr.io.sequence import open_sequence
+    from gtr.metrics.pose import evaluate_poses
+    from gtr.results import FLAG_ABSENT
+    from gtr.synth.generate import SynthSpec, generate_sequence
+    from gtr.synth.trajectory import TurntableTrajectory
+    from gtr.tracking.tracker import OnlineTracker, TrackerConfig
+
+    spec = SynthSpec(object=obj, frames=30, width=320, height=240,
+                     trajectory=TurntableTrajectory(turn_deg=80.0, tilt_deg=20.0))
+    seq_dir = generate_sequence(spec, tmp_path / "seq", progress=False)
+    _blank(seq_dir, range(10, 16), keep_masks)
+    seq = open_sequence(seq_dir)
+    tracker = OnlineTracker(seq.K, TrackerConfig())
+    results = [tracker.step(seq.rgb(i), seq.depth_m(i), seq.mask(i)) for i in range(len(seq))]
+    absent = [i for i, r in enumerate(results) if r.flags & FLAG_ABSENT]
+    assert absent == list(range(10, 16)), absent
+    for i in absent:
+        np.testing.assert_array_equal(results[i].ob_in_cam, results[9].ob_in_cam)
+    vertices = np.asarray(trimesh.load(seq.gt_mesh_path, force="mesh").vertices)
+    errors = evaluate_poses(np.stack([r.ob_in_cam for r in results]), seq.gt_poses(), vertices).per_frame
+    assert errors["T_err_mm"][15] > 20.0  # held while the object moved on unseen
+    # Back within 5 mm by frame 20 (measured 0.1–0.3 mm from frame 16 on). Frames after 22, where the turn
+    # ends and the tilt begins, are left out: the drill loses ~3° there with or without the absence.
+    returned = slice(16, 23)
+    assert max(errors["T_err_mm"][returned]) < 5.0 and max(errors["R_err_deg"][returned]) < 2.0, errors
+
+
+def test_a_run_stopped_while_the_object_is_out_of_view_resumes_identically(tmp_path):
+    from gtr.synth.generate import SynthSpec, generate_sequence
+    from gtr.synth.trajectory import TurntableTrajectory
+    from gtr.tracking.tracker import OnlineTracker, TrackerConfig
+    from storage.store import RunStore
+    from workflows.ingest import ingest_sequence
+    from workflows.track import TrackingActor
+
+    spec = SynthSpec(object="box", frames=24, width=320, height=240,
+                     trajectory=TurntableTrajectory(turn_deg=80.0, tilt_deg=20.0))
+    seq_dir = generate_sequence(spec, tmp_path / "seq", progress=False)
+    _blank(seq_dir, range(8, 12), keep_masks=True)
+    config = dataclasses.asdict(TrackerConfig())
+    reference = tmp_path / "reference.zarr"
+    ingest_sequence(str(seq_dir), str(reference), progress=False)
+    TrackingActor(str(reference), config).run(progress=False)
+    for stop in (10, 14):  # inside the absence, and just after the object came back
+        partial = tmp_path / f"partial{stop}.zarr"
+        ingest_sequence(str(seq_dir), str(partial), progress=False)
+        store = RunStore.open(partial)
+        tracker = OnlineTracker(store.K, TrackerConfig(**config))
+        for index in range(stop):
+            store.write_result(index, tracker.step(store.rgb(index), store.depth_m(index), store.mask(index),
+                                                   index=index))
+        assert TrackingActor(str(partial), config).run(progress=False)["resumed_at"] == stop
+        np.testing.assert_allclose(RunStore.open(partial).poses(), RunStore.open(reference).poses(), atol=1e-6)
