@@ -16,6 +16,7 @@ from pathlib import Path
 import ray
 from omegaconf import DictConfig, OmegaConf
 
+from gtr.errors import GtrError, Problem
 from gtr.io.sequence import open_sequence
 from gtr.synth.generate import SynthSpec, generate_sequence
 from gtr.synth.trajectory import TurntableTrajectory
@@ -51,6 +52,8 @@ def synth_spec(cfg: DictConfig) -> SynthSpec:
 
 def resolve_input(cfg: DictConfig, out_dir: Path) -> Path:
     """The sequence folder to run on; for input=demo, generate it under ``out_dir/input`` once."""
+    if cfg.input is None or not str(cfg.input).strip():
+        raise GtrError([Problem(Path("input"), "is empty: give a sequence folder, e.g. input=path/to/seq")])
     if str(cfg.input) != "demo":
         return Path(str(cfg.input))
     seq_dir = out_dir / "input"
@@ -115,7 +118,8 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
                     summary["flags"]["absent"])
 
     mark = _stage("reconstruction")
-    timings.update(reconstruct(store_path, out_dir, _plain(cfg.recon), cfg.ray, bool(cfg.progress)))
+    recon_seconds = reconstruct(store_path, out_dir, _plain(cfg.recon), cfg.ray, bool(cfg.progress))
+    timings.update(recon_seconds)
     timings["recon_s"] = time.perf_counter() - mark
 
     if seq.has_gt_poses:
@@ -138,7 +142,11 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
     timings["total_s"] = time.perf_counter() - start
     report = {"stages_s": {k: round(v, 3) for k, v in timings.items()}, "tracker_median_ms": summary["median_ms"],
               "keyframes": summary["keyframes"], "flags": summary["flags"]}
-    (out_dir / "timings.json").write_text(json.dumps(report, indent=2))
+    worked = result["written"] or tracked["tracked"] or tracked["offline_pgo"] is not None or recon_seconds
+    if worked or not (out_dir / "timings.json").is_file():
+        (out_dir / "timings.json").write_text(json.dumps(report, indent=2))
+    else:  # a rerun with nothing to redo keeps the timings of the run that did the work
+        log.info("nothing to redo: %s kept", out_dir / "timings.json")
     return timings
 
 

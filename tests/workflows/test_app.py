@@ -57,10 +57,12 @@ def test_demo_run_tracks_through_ray_and_resumes(tmp_path):
     assert "lost" in header and "geometry_overruled" in header
     confidence = [float(row.split(",")[2]) for row in table[1:]]
     assert confidence[0] == 1.0 and np.median(confidence) > 0.8, confidence
+    before = (out / "timings.json").read_bytes()
     again = run_gtr("demo", f"output={out}", *SHORT, cwd=tmp_path)
     log = again.stderr + again.stdout
     assert "demo input already generated" in log and "ingest: 0 frames written" in log
     assert "tracked 0 frames" in log
+    assert "nothing to redo" in log and (out / "timings.json").read_bytes() == before  # the working run's
 
 
 def test_gaussian_route_resumes_without_redoing_finished_stages(tmp_path):

@@ -96,6 +96,15 @@ def test_a_stop_signal_swallowed_on_its_way_up_still_ends_the_run_at_the_next_st
     assert runlock.interruption(stopped.value).exit_code == 143 and pipeline.current_stage == "ingest"
 
 
+def test_an_empty_input_is_one_error_line(tmp_path):
+    """``input=`` left empty once checked the current directory."""
+    proc = subprocess.run([GTR, "input=", f"output={tmp_path / 'run'}", "progress=false"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    assert proc.stderr.strip().splitlines()[-1] == "gtr: error: input: is empty: give a sequence folder, " \
+                                                   "e.g. input=path/to/seq"
+
+
 def test_too_few_keyframes_is_one_error_line_and_no_empty_mesh(tmp_path):
     """A 2-frame sequence once ended in a traceback and a 'done' stage with an empty mesh.ply."""
     out = tmp_path / "run"
