@@ -187,7 +187,7 @@ class OnlineTracker:
         self.history: list[np.ndarray] = []
         self._coasting: tuple[np.ndarray, np.ndarray] | None = None  # velocity kept while lost
         self._coast_broken = False  # the observable motion changed during this lost streak
-        self._absent_since: int | None = None       # first frame of the current out-of-view streak
+        self._absent_streak = False                 # the last frames had the object out of view
         self._last_seen: np.ndarray | None = None   # camera-frame centroid of the last frame's object points
         self.frames_seen = 0
         # Frame-to-frame chain of the last keyframe's query points.
@@ -222,8 +222,8 @@ class OnlineTracker:
             mask = propagate_mask(depth_m, self.K, self.model.points, predicted)
             flags |= FLAG_MASK_PROPAGATED
         if self._out_of_view(depth_m, mask, given):
-            return self._absent(index, mask, flags, start)
-        returning = self._absent_since is not None
+            return self._absent(mask, flags, start)
+        returning = self._absent_streak
         if returning:
             predicted = self._reacquisition_start(depth_m, mask)
         frame = self._prepare(rgb, depth_m, mask, flags)
@@ -233,6 +233,7 @@ class OnlineTracker:
             if found is not None:
                 predicted = found
                 frame.flags |= FLAG_RELOCALISED
+            self.history = [predicted]  # the motion check and the prediction judge from this start
         dense = self._use_dense(frame)
         if dense and self.config.mode == "auto" and self.chain_alive.sum() >= 3 * self.config.min_inliers:
             dense = False  # low texture by the count, but enough live query tracks: they are more precise
@@ -280,7 +281,7 @@ class OnlineTracker:
                 _observable_deg(pose @ invert_pose(predicted), frame.blind_axis):
             self._coast_broken = True
         if returning:  # the motion before the absence says nothing about the motion after it
-            self.history, self._absent_since = [], None
+            self.history, self._absent_streak = [], False
         self._last_seen = _object_centroid(depth_m, frame.mask, self.K)
         self.history.append(pose)
         if lost and self.config.lost_anchor == "unobservable" and len(self.history) >= 3:
@@ -289,7 +290,6 @@ class OnlineTracker:
                 frame.flags |= FLAG_COAST_STOPPED
             elif self._coasting is None:  # the longer window of tracked frames sets the coasting velocity
                 self._coasting = _mean_motion(self.history[:-1][-self.config.coast_window:])
-
         else:
             self._coasting, self._coast_broken = None, False
         self.history = self.history[-self.history_length:]
@@ -305,12 +305,11 @@ class OnlineTracker:
         last = self.keyframes[-1]
         return not given and pixels < self.config.min_propagated_share * np.count_nonzero(last.mask & (last.depth_m > 0))
 
-    def _absent(self, index: int, mask: np.ndarray, flags: int, start: float) -> FrameResult:
+    def _absent(self, mask: np.ndarray, flags: int, start: float) -> FrameResult:
         """The object is out of view: hold the last pose (flag ``absent``), stop any coasting, and
-        re-acquire when it returns (:meth:`_reacquisition_start`)."""
+        re-acquire when it returns (:meth:`_reacquisition_start`, :meth:`_reacquire`)."""
         pose = self.history[-1].copy()
-        if self._absent_since is None:
-            self._absent_since = index
+        self._absent_streak = True
         self._coasting, self._coast_broken = None, False
         self.history = (self.history + [pose])[-self.history_length:]
         return FrameResult(ob_in_cam=pose, keyframe=False, flags=flags | FLAG_ABSENT, mask=mask, confidence=0.0,
@@ -318,13 +317,11 @@ class OnlineTracker:
 
     def _reacquisition_start(self, depth_m: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """The start of the first frame after an absence: the held pose moved by the shift of the object
-        points' centroid since the object was last seen (its rotation is unknown: kept). The history
-        restarts there, so the motion check and the prediction judge from it."""
+        points' centroid since the object was last seen (its rotation is unknown: kept)."""
         pose = self.history[-1].copy()
         now = _object_centroid(depth_m, mask, self.K)
         if now is not None and self._last_seen is not None:
             pose[:3, 3] += now - self._last_seen
-        self.history = [pose]
         return pose
 
     def predict(self) -> np.ndarray:
@@ -377,7 +374,7 @@ class OnlineTracker:
             if coast_stopped:
                 self._coasting, self._coast_broken = (np.zeros(3), self._velocity(self.config.velocity_window)[1]), True
         self.frames_seen = keyframes[-1][0] + 1 if keyframes else 0
-        self._absent_since = None
+        self._absent_streak = False
         if self.keyframes:
             self._last_seen = _object_centroid(self.keyframes[-1].depth_m, self.keyframes[-1].mask, self.K)
 
@@ -535,11 +532,7 @@ class OnlineTracker:
         ICP of the model from ``start`` turned by up to ±90° about each camera axis, the best fit
         (:meth:`_reacquire_geometric`). None if neither finds the object."""
         best = self._reacquire_appearance(frame)
-        if best is None:
-            best = self._reacquire_geometric(frame, start)
-        if best is not None:
-            self.history = [best]  # the motion check judges from here
-        return best
+        return best if best is not None else self._reacquire_geometric(frame, start)
 
     def _reacquire_geometric(self, frame: _Frame, start: np.ndarray) -> np.ndarray | None:
         cfg = self.config
