@@ -24,6 +24,23 @@ def test_refine_groups_compose(refine):
                                                 defaults.pose.lambda_alpha) == (1, (1,), (40,), 0.0)
 
 
+@pytest.mark.parametrize("refine", ["icp", "auto", "gs"])
+def test_every_refine_option_is_the_tracker_defaults_but_its_splat_mode(refine):
+    """auto.yaml and gs.yaml extend icp.yaml; every key but ``splat.mode`` equals the dataclass default, so
+    a knob added in one place cannot drift between the three."""
+    import dataclasses
+
+    from gtr.tracking.tracker import TrackerConfig
+
+    with initialize_config_module("conf", version_base=None):
+        cfg = compose("config", overrides=[f"refine={refine}", "input=x", "output=y"])
+    config = tracker_config(OmegaConf.to_container(cfg.tracker, resolve=True),
+                            OmegaConf.to_container(cfg.refine, resolve=True))
+    assert config.splat.mode == refine
+    config.splat.mode = TrackerConfig().splat.mode
+    assert dataclasses.asdict(config) == dataclasses.asdict(TrackerConfig())
+
+
 @pytest.mark.parametrize("pgo, enabled, offline", [("on", True, False), ("off", False, False),
                                                    ("offline", False, True)])
 def test_pgo_groups_compose(pgo, enabled, offline):
