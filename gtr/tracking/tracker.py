@@ -188,7 +188,7 @@ class OnlineTracker:
         self._coasting: tuple[np.ndarray, np.ndarray] | None = None  # velocity kept while lost
         self._coast_broken = False  # the observable motion changed during this lost streak
         self._absent_streak = False                 # the last frames had the object out of view
-        self._last_seen: np.ndarray | None = None   # camera-frame centroid of the last frame's object points
+        self._last_seen: tuple[np.ndarray, np.ndarray] | None = None  # (depth m, mask) of the last present frame
         self.frames_seen = 0
         # Frame-to-frame chain of the last keyframe's query points.
         self.chain_image: np.ndarray | None = None
@@ -282,7 +282,7 @@ class OnlineTracker:
             self._coast_broken = True
         if returning:  # the motion before the absence says nothing about the motion after it
             self.history, self._absent_streak = [], False
-        self._last_seen = _object_centroid(depth_m, frame.mask, self.K)
+        self._last_seen = (depth_m, frame.mask)
         self.history.append(pose)
         if lost and self.config.lost_anchor == "unobservable" and len(self.history) >= 3:
             if self._coast_broken:  # no rotation known: the geometry corrects what it sees, the rest holds
@@ -320,8 +320,9 @@ class OnlineTracker:
         points' centroid since the object was last seen (its rotation is unknown: kept)."""
         pose = self.history[-1].copy()
         now = _object_centroid(depth_m, mask, self.K)
-        if now is not None and self._last_seen is not None:
-            pose[:3, 3] += now - self._last_seen
+        before = _object_centroid(*self._last_seen, self.K) if self._last_seen is not None else None
+        if now is not None and before is not None:
+            pose[:3, 3] += now - before
         return pose
 
     def predict(self) -> np.ndarray:
@@ -376,7 +377,7 @@ class OnlineTracker:
         self.frames_seen = keyframes[-1][0] + 1 if keyframes else 0
         self._absent_streak = False
         if self.keyframes:
-            self._last_seen = _object_centroid(self.keyframes[-1].depth_m, self.keyframes[-1].mask, self.K)
+            self._last_seen = (self.keyframes[-1].depth_m, self.keyframes[-1].mask)
 
     def _reset_keyframe_state(self) -> None:
         """Empty keyframe pool, fused model, 3DGS pool, pose history and loop search."""
@@ -534,13 +535,20 @@ class OnlineTracker:
         best = self._reacquire_appearance(frame)
         return best if best is not None else self._reacquire_geometric(frame, start)
 
-    def _reacquire_geometric(self, frame: _Frame, start: np.ndarray) -> np.ndarray | None:
-        cfg = self.config
+    def _cloud_points(self, frame: _Frame) -> np.ndarray | None:
+        """The frame's masked depth as a cloud (built once, kept on ``frame.cloud``) and its points [P, 3]
+        (camera frame); None when it or the fused model has too few points for ICP."""
         if frame.cloud is None:
-            frame.cloud = frame_cloud(frame.depth_m, self.K, frame.mask, cfg.voxel_m)
+            frame.cloud = frame_cloud(frame.depth_m, self.K, frame.mask, self.config.voxel_m)
         if len(frame.cloud.points) < 50 or len(self.model) < 50:
             return None
-        points = np.asarray(frame.cloud.points)
+        return np.asarray(frame.cloud.points)
+
+    def _reacquire_geometric(self, frame: _Frame, start: np.ndarray) -> np.ndarray | None:
+        cfg = self.config
+        points = self._cloud_points(frame)
+        if points is None:
+            return None
         centre = start[:3, 3]
         best, best_score = None, (cfg.icp_min_fitness, 0.0)
         for axis in np.eye(3):
@@ -850,11 +858,9 @@ class OnlineTracker:
         cannot tell the two apart (a can's spin) the tracker's pose stays; RMSE differences below half the
         point-to-plane noise (``geometric_sigma_m``) do not count."""
         cfg = self.config
-        if frame.cloud is None:
-            frame.cloud = frame_cloud(frame.depth_m, self.K, frame.mask, cfg.voxel_m)
-        if len(frame.cloud.points) < 50 or len(self.model) < 50:
+        points = self._cloud_points(frame)
+        if points is None:
             return pose
-        points = np.asarray(frame.cloud.points)
         icp_pose = icp_to_model(frame.cloud, self.model, predicted, cfg.icp_distances_m)
         if not is_rigid(icp_pose, atol=1e-5) or not self._plausible(icp_pose):
             return pose

@@ -293,7 +293,8 @@ def test_an_object_out_of_view_is_absent_then_reacquired(tmp_path, obj, keep_mas
 def test_a_run_stopped_while_the_object_is_out_of_view_resumes_identically(tmp_path):
     from gtr.synth.generate import SynthSpec, generate_sequence
     from gtr.synth.trajectory import TurntableTrajectory
-    from gtr.tracking.tracker import OnlineTracker, TrackerConfig
+    from gtr.tracking.tracker import TrackerConfig
+    from resume_helpers import track_then_resume
     from storage.store import RunStore
     from workflows.ingest import ingest_sequence
     from workflows.track import TrackingActor
@@ -307,12 +308,6 @@ def test_a_run_stopped_while_the_object_is_out_of_view_resumes_identically(tmp_p
     ingest_sequence(str(seq_dir), str(reference), progress=False)
     TrackingActor(str(reference), config).run(progress=False)
     for stop in (10, 14):  # inside the absence, and just after the object came back
-        partial = tmp_path / f"partial{stop}.zarr"
-        ingest_sequence(str(seq_dir), str(partial), progress=False)
-        store = RunStore.open(partial)
-        tracker = OnlineTracker(store.K, TrackerConfig(**config))
-        for index in range(stop):
-            store.write_result(index, tracker.step(store.rgb(index), store.depth_m(index), store.mask(index),
-                                                   index=index))
-        assert TrackingActor(str(partial), config).run(progress=False)["resumed_at"] == stop
-        np.testing.assert_allclose(RunStore.open(partial).poses(), RunStore.open(reference).poses(), atol=1e-6)
+        summary, poses = track_then_resume(seq_dir, config, stop, tmp_path / f"partial{stop}.zarr")
+        assert summary["resumed_at"] == stop
+        np.testing.assert_allclose(poses, RunStore.open(reference).poses(), atol=1e-6)

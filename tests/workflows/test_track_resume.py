@@ -21,6 +21,8 @@ from storage.store import RunStore
 from workflows.ingest import ingest_sequence
 from workflows.track import TrackingActor
 
+from resume_helpers import track_then_resume
+
 CHILD = textwrap.dedent("""
     import sys, dataclasses
     from workflows.track import TrackingActor
@@ -71,15 +73,9 @@ def test_resume_inside_a_lost_streak_coasts_on_the_same_velocity(tmp_path):
     stop = lost[len(lost) // 2]
     assert stop - 3 in lost and stop - 1 in lost, lost  # inside a streak
 
-    partial = tmp_path / "partial.zarr"
-    ingest_sequence(str(seq_dir), str(partial), progress=False)
-    store = RunStore.open(partial)
-    tracker = OnlineTracker(store.K, TrackerConfig(**config))
-    for index in range(stop):
-        store.write_result(index, tracker.step(store.rgb(index), store.depth_m(index), store.mask(index), index=index))
-    summary = TrackingActor(str(partial), config).run(progress=False)
+    summary, poses = track_then_resume(seq_dir, config, stop, tmp_path / "partial.zarr")
     assert summary["resumed_at"] == stop
-    np.testing.assert_allclose(RunStore.open(partial).poses(), RunStore.open(reference).poses(), atol=1e-6)
+    np.testing.assert_allclose(poses, RunStore.open(reference).poses(), atol=1e-6)
 
 
 def test_offline_loop_closure_rewrites_the_poses_once_and_forgets_the_stale_mesh(tmp_path):
@@ -138,13 +134,6 @@ def test_print_images_hold_a_sparse_print_can_and_a_stopped_coast_resumes_identi
     stopped = [i for i in range(len(seq)) if store.result(i).flags & FLAG_COAST_STOPPED]
     assert stopped, "the tilt did not stop the coasting"
     stop = stopped[0] + 1
-    partial = tmp_path / "partial.zarr"
-    ingest_sequence(str(seq_dir), str(partial), progress=False)
-    resumed = RunStore.open(partial)
-    tracker = OnlineTracker(resumed.K, TrackerConfig(**config))
-    for index in range(stop):
-        resumed.write_result(index, tracker.step(resumed.rgb(index), resumed.depth_m(index), resumed.mask(index),
-                                                 index=index))
-    summary = TrackingActor(str(partial), config).run(progress=False)
+    summary, poses = track_then_resume(seq_dir, config, stop, tmp_path / "partial.zarr")
     assert summary["resumed_at"] == stop
-    np.testing.assert_allclose(RunStore.open(partial).poses(), store.poses(), atol=1e-6)
+    np.testing.assert_allclose(poses, store.poses(), atol=1e-6)
