@@ -3,6 +3,7 @@ defaults:
   - tracker: auto
   - refine: icp
   - pgo: "off"
+  - spin: "off"
   - recon: gs_tsdf
   - ray: local
   - synth: demo

@@ -33,7 +33,8 @@ from gtr.metrics.pose import evaluate_poses
 from gtr.metrics.report import load_gt_mesh, model_points
 from gtr.metrics.shape import evaluate_shape
 from gtr.recon.tsdf import TsdfConfig, fuse_tsdf
-from gtr.results import FLAG_LOST, FLAG_RELOCALISED
+from gtr.pgo.spin import optimise_spin, spin_view
+from gtr.results import FLAG_LOST, FLAG_LOW_TEXTURE, FLAG_RELOCALISED
 from gtr.synth.generate import SynthSpec, generate_sequence
 from gtr.synth.trajectory import TurntableTrajectory
 from gtr.tracking.odometry import IcpBaseline, OdometryBaseline
@@ -84,8 +85,8 @@ def composed_config(overrides: list[str]) -> TrackerConfig:
     GlobalHydra.instance().clear()
     with initialize_config_module(config_module="conf", version_base=None):
         cfg = compose(config_name="config", overrides=["input=none", *overrides])
-    plain = {k: dict(OmegaConf.to_container(cfg[k], resolve=True)) for k in ("tracker", "refine", "pgo")}
-    return tracker_config(plain["tracker"], plain["refine"], plain["pgo"])
+    plain = {k: dict(OmegaConf.to_container(cfg[k], resolve=True)) for k in ("tracker", "refine", "pgo", "spin")}
+    return tracker_config(plain["tracker"], plain["refine"], plain["pgo"], plain["spin"])
 
 
 def sweep_configs(sweeps: list[str]) -> list[tuple[str, list[str]]]:
@@ -117,6 +118,12 @@ def track_sequence(seq: Sequence, config: TrackerConfig) -> dict:
     corrected = tracker.finish()
     if corrected:
         poses = _reexpress(poses, keyframes, corrected)
+    if config.spin.enabled:  # the offline spin graph, as the tracking actor runs it after the last frame
+        views = [spin_view(i, seq.rgb(i), seq.depth_m(i), masks[i], poses[i], bool(flags[i] & FLAG_LOW_TEXTURE))
+                 for i in keyframes]
+        found = optimise_spin(views, seq.K, config.spin)
+        if found.poses:
+            poses = _reexpress(poses, keyframes, found.poses)
     seconds = time.perf_counter() - start
     return {"poses": np.stack(poses), "flags": np.asarray(flags), "keyframes": keyframes, "masks": masks,
             "confidence": np.asarray(confidence), "fps": len(seq) / seconds}

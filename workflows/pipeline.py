@@ -95,7 +95,7 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
     log.info("ingest: %d frames written; store: %s", result["written"], result["status"])
 
     mark = _stage("tracking")
-    config = tracker_config(_plain(cfg.tracker), _plain(cfg.refine), _plain(cfg.pgo))
+    config = tracker_config(_plain(cfg.tracker), _plain(cfg.refine), _plain(cfg.pgo), _plain(cfg.spin))
     actor = ray.remote(**actor_options(cfg.ray))(TrackingActor).remote(str(store_path), vars(config))
     tracked = ray.get(actor.run.remote(bool(cfg.progress)))
     ray.kill(actor)
@@ -106,6 +106,13 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
         timings["track_s"] -= timings["pgo_offline_s"]
         log.info("offline loop closure: %d loop(s) closed, %d keyframes moved (%.1f s)", offline["closures"],
                  offline["keyframes_moved"], offline["seconds"])
+    if tracked["spin_graph"] is not None:
+        spin = tracked["spin_graph"]
+        timings["spin_graph_s"] = spin["seconds"]
+        timings["track_s"] -= timings["spin_graph_s"]
+        log.info("spin graph: %d keyframes corrected (largest %.1f°; %d keyframes with a print strip, %d pairs; "
+                 "%.1f s)", spin["keyframes_moved"], spin["max_correction_deg"], spin["measured"], spin["pairs"],
+                 spin["seconds"])
     if tracked["resumed_at"] is not None:
         log.info("tracking resumed at frame %d", tracked["resumed_at"])
     summary = write_pose_outputs(str(store_path), str(out_dir))
@@ -142,7 +149,8 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
     timings["total_s"] = time.perf_counter() - start
     report = {"stages_s": {k: round(v, 3) for k, v in timings.items()}, "tracker_median_ms": summary["median_ms"],
               "keyframes": summary["keyframes"], "flags": summary["flags"]}
-    worked = result["written"] or tracked["tracked"] or tracked["offline_pgo"] is not None or recon_seconds
+    worked = result["written"] or tracked["tracked"] or tracked["offline_pgo"] is not None \
+        or tracked["spin_graph"] is not None or recon_seconds
     if worked or not (out_dir / "timings.json").is_file():
         (out_dir / "timings.json").write_text(json.dumps(report, indent=2))
     else:  # a rerun with nothing to redo keeps the timings of the run that did the work

@@ -12,16 +12,18 @@ import numpy as np
 from tqdm import tqdm
 
 from gtr.pgo.loop import reexpress_poses
-from gtr.results import FLAG_ABSENT, FLAG_COAST_STOPPED, FLAG_LOST
+from gtr.pgo.spin import optimise_spin, spin_view
+from gtr.results import FLAG_ABSENT, FLAG_COAST_STOPPED, FLAG_LOST, FLAG_LOW_TEXTURE
 from gtr.tracking.tracker import OnlineTracker, TrackerConfig
 from storage.store import RunStore, changed_keys
 
 log = logging.getLogger("gtr")
 
 
-def tracker_config(tracker: dict, refine: dict, pgo: dict | None = None) -> TrackerConfig:
-    """A TrackerConfig from the ``tracker``, ``refine`` and ``pgo`` config groups."""
-    return TrackerConfig(**{**tracker, **refine, **({"pgo": pgo} if pgo is not None else {})})
+def tracker_config(tracker: dict, refine: dict, pgo: dict | None = None, spin: dict | None = None) -> TrackerConfig:
+    """A TrackerConfig from the ``tracker``, ``refine``, ``pgo`` and ``spin`` config groups."""
+    return TrackerConfig(**{**tracker, **refine, **({"pgo": pgo} if pgo is not None else {}),
+                            **({"spin": spin} if spin is not None else {})})
 
 
 class TrackingActor:
@@ -37,7 +39,8 @@ class TrackingActor:
         (info: what :func:`close_loops_offline` returns)."""
         store = RunStore.open(self.store_path)
         settings = json.loads(json.dumps(dataclasses.asdict(self.config), default=str))
-        settings["pgo"].pop("offline", None)  # the offline pass runs after tracking: it re-tracks nothing
+        settings["pgo"].pop("offline", None)  # the offline passes run after tracking: they re-track nothing
+        settings.pop("spin", None)
         before = store.fingerprint("track")
         if before is not None and before != settings:
             keys = changed_keys(before, settings)
@@ -63,10 +66,33 @@ class TrackingActor:
             summary.update(tracked=store.n_frames - start, resumed_at=start if start > 0 else None)
         if self.config.pgo.offline and not store.stage_done(OFFLINE_PGO_STAGE):
             summary["offline_pgo"] = close_loops_offline(store, self.config)
+        summary["spin_graph"] = None
+        if self.config.spin.enabled and not store.stage_done(SPIN_GRAPH_STAGE):
+            summary["spin_graph"] = correct_spin_offline(store, self.config)
         return summary
 
 
 OFFLINE_PGO_STAGE = "pgo_offline"
+SPIN_GRAPH_STAGE = "spin_graph"
+
+
+def correct_spin_offline(store: RunStore, config: TrackerConfig) -> dict:
+    """The spin graph (``spin=on``, :mod:`gtr.pgo.spin`) over the stored keyframes: rewrite every frame
+    relative to its corrected keyframe, unmark the reconstruction stages built from the old poses, and mark
+    the stage done; returns ``{"keyframes_moved", "max_correction_deg", "measured", "pairs", "seconds"}``."""
+    start = time.perf_counter()
+    results = [store.result(i) for i in range(store.n_frames)]
+    views = [spin_view(i, store.rgb(i), store.depth_m(i), results[i].mask, results[i].ob_in_cam,
+                       bool(results[i].flags & FLAG_LOW_TEXTURE))
+             for i in range(store.n_frames) if results[i].keyframe]
+    found = optimise_spin(views, store.K, config.spin)
+    if found.poses:
+        _apply_corrections(store, store.n_frames - 1, found.poses)
+        store.forget_stages([s for s in store.status().stages_done if s not in (OFFLINE_PGO_STAGE, SPIN_GRAPH_STAGE)])
+    info = {"keyframes_moved": len(found.poses), "max_correction_deg": round(found.max_correction_deg, 2),
+            "measured": found.measured, "pairs": found.pairs, "seconds": round(time.perf_counter() - start, 3)}
+    store.mark_stage_done(SPIN_GRAPH_STAGE, info)
+    return info
 
 
 def close_loops_offline(store: RunStore, config: TrackerConfig) -> dict:

@@ -43,6 +43,7 @@ from gtr.tracking.registration import register
 from gtr.splat.keyframes import KeyframeSplats, SplatRefineConfig
 from gtr.pgo.graph import EdgeMatches, optimise_pose_graph
 from gtr.pgo.loop import LoopDetector, PGOConfig
+from gtr.pgo.spin import SpinGraphConfig
 
 MODES = ("auto", "points", "dense")
 
@@ -115,10 +116,13 @@ class TrackerConfig:
     min_contradiction_deg: float = 1.5      # predicted turn above which "much less turn" is distrusted
     splat: SplatRefineConfig = field(default_factory=SplatRefineConfig)  # 3DGS render-and-compare (refine=)
     pgo: PGOConfig = field(default_factory=PGOConfig)                    # loop closure + pose graph (pgo=)
+    spin: SpinGraphConfig = field(default_factory=SpinGraphConfig)       # offline spin graph (spin=)
 
     def __post_init__(self) -> None:
         if isinstance(self.pgo, dict):
             self.pgo = PGOConfig(**self.pgo)
+        if isinstance(self.spin, dict):
+            self.spin = SpinGraphConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in self.spin.items()})
         if isinstance(self.splat, dict):
             self.splat = SplatRefineConfig(**self.splat)
         if self.mode not in MODES:

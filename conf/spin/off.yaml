@@ -1,0 +1,2 @@
+# The offline spin graph off: the tracker's poses are final (gtr/pgo/spin.py, README "Spin graph").
+enabled: false

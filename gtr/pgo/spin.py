@@ -1,0 +1,426 @@
+"""Spin graph: the turn of an axis-symmetric object re-measured over the whole sequence, offline.
+
+About its symmetry axis an axis-symmetric object (a can, a bottle) has no geometry to track, and where its
+print is out of view the online tracker can only coast: a wrong rate in the first frames runs on for the
+whole turn, and nothing online ties the print's return to the frames that saw it first. Offline every
+keyframe is available at once. Each keyframe's print (its grey image divided by the static shading, the
+median of the keyframes that differ from it by a pure spin) is unwrapped onto the symmetry axis —
+angle θ about the axis × height along it, in gtr's object frame at the keyframe's estimated pose. If that
+pose is off by δ about the axis, the keyframe's strip is the print shifted by δ; circular normalised
+cross-correlation of two strips measures δ_j − δ_i over the whole circle, so a keyframe where the print
+comes back is tied to the keyframes that saw it a turn earlier. A robust 1-D least squares over the
+corrections δ (graduated Cauchy kernel; a constant-rate prior where a keyframe is a pure spin from the
+previous one, a constant-correction prior elsewhere; δ = 0 at the first keyframe, which defines the
+object frame) gives every keyframe's correction T ← T · S(δ), S the rotation by δ about the axis
+(object frame). Frames between keyframes then keep their pose relative to their keyframe.
+
+Units: degrees for angles, metres for lengths; poses are object-in-camera 4x4 (OpenCV camera).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from gtr.geometry import invert_pose, make_pose, project, rotation_about, transform_points
+from gtr.tracking.direct import GeometricTarget, blind_rotation_axis, photometric_image
+from gtr.tracking.geometry3d import ObjectModel, frame_cloud
+from gtr.tracking.print_image import mask_box, print_image, static_background
+
+
+@dataclass(frozen=True)
+class SpinGraphConfig:
+    """Settings of the offline spin graph (``spin=`` config group)."""
+
+    enabled: bool = False
+    min_low_texture: float = 0.5      # only where this share of keyframes was low-texture (the tracker had no points)
+    axis_ratio: float = 0.02          # the fused model is axis-symmetric: its weakest rotation below this share
+    voxel_m: float = 0.004            # fused model for the axis
+    bin_deg: float = 1.0              # unwrapped strip: angle bins ...
+    bin_m: float = 0.002              # ... and height bins
+    min_facing: float = 0.35          # pixels whose surface faces the camera at least this much (cos)
+    erode_px: int = 3                 # away from the silhouette
+    recentre: bool = True             # each keyframe's axis offset fitted to its own surface
+    trim_deg: float = 8.0             # drop the strip's first and last degrees in angle
+    blur_bins: float = 0.0            # strips blurred along the height by this σ (bins): an off-axis error shifts it
+    pure_spin_deg: float = 3.0        # keyframes differing by a rotation about the axis up to this off-axis part
+    background_views: int = 24        # static shading: median of up to this many pure-spin partners
+    min_background_views: int = 6
+    sigma_px: float = 2.0             # local normalisation of the print image
+    min_overlap: float = 0.3          # a pair's strips overlap in this share of the smaller one's bins at the peak
+    min_ncc: float = 0.35             # the correlation peak ...
+    min_margin: float = 0.08          # ... beats the best peak more than ``exclusion_deg`` away by this much
+    exclusion_deg: float = 10.0
+    static_exclusion_deg: float = 3.0  # ignore the correlation where camera-fixed appearance lines up
+    near_keyframes: int = 6           # pairs up to this many keyframes apart set the corrections ...
+    far_gate_deg: float = 5.0         # ... farther pairs must agree within max(this,
+    far_gate_per_keyframe: float = 0.3  # this × keyframes apart)
+    rate_weight: float = 4.0          # constant-rate prior (per keyframe, against one pair measurement)
+    hold_weight: float = 1.0          # constant-correction prior where the keyframe is not a pure spin
+    kernel_deg: tuple[float, ...] = (60.0, 30.0, 15.0, 8.0, 4.0, 2.0)   # graduated Cauchy scales
+    min_measured: int = 3             # keyframes with a print strip needed to do anything
+
+
+@dataclass
+class SpinView:
+    """One keyframe as the spin graph reads it: frame index, grey [H, W] uint8, depth [H, W] metres,
+    mask [H, W] bool, estimated object-in-camera pose."""
+
+    index: int
+    gray: np.ndarray
+    depth_m: np.ndarray
+    mask: np.ndarray
+    ob_in_cam: np.ndarray
+    low_texture: bool = True
+
+
+def spin_view(index: int, rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray, ob_in_cam: np.ndarray,
+              low_texture: bool) -> SpinView:
+    """A keyframe from its stored RGB [H, W, 3] uint8."""
+    return SpinView(index, cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), depth_m, mask.astype(bool), ob_in_cam, low_texture)
+
+
+@dataclass
+class SpinGraphResult:
+    corrections_deg: dict[int, float]     # keyframe index -> δ (degrees about the axis, object frame)
+    poses: dict[int, np.ndarray]          # keyframe index -> corrected pose (only keyframes that moved)
+    axis_obj: tuple[np.ndarray, np.ndarray] | None   # (unit direction, point) in the object frame
+    measured: int                         # keyframes with a print strip
+    pairs: int                            # pair measurements kept
+    agreement: float = 0.0                # share of all measured pairs within 3° of the solution
+
+    @property
+    def max_correction_deg(self) -> float:
+        return max((abs(v) for v in self.corrections_deg.values()), default=0.0)
+
+
+def symmetry_axis(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig
+                  ) -> tuple[np.ndarray, np.ndarray] | None:
+    """The rotation about which the fused keyframe model (object frame) has no geometry, as (unit direction,
+    point), or None when the model constrains every rotation (not axis-symmetric)."""
+    model = ObjectModel(config.voxel_m)
+    step = max(1, len(views) // 24)
+    for view in views[::step]:
+        cloud = frame_cloud(view.depth_m, K, view.mask, config.voxel_m)
+        if len(cloud.points):
+            model.add(cloud, view.ob_in_cam)
+    if len(model) < 100:
+        return None
+    target = GeometricTarget(model.points, model.points, model.normals)
+    axis = blind_rotation_axis(np.eye(4), target, config.axis_ratio)
+    return None if axis is None else _refine_axis(model.points, axis, config.bin_m)
+
+
+def _refine_axis(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: float, tilt: bool = True
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The axis that makes the model's radius a function of the height alone: robust least squares over
+    the axis tilt (2) and offset (2), the radius profile re-fitted per height bin at every step. The
+    normals' axis is ~1 mm off; a 1 mm offset skews the unwrapped angle by ~2° on a 3 cm radius."""
+    from scipy.optimize import least_squares
+
+    direction, point = axis
+    e1 = np.cross(direction, [1.0, 0.0, 0.0] if abs(direction[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(direction, e1)
+
+    def axis_of(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if not tilt:
+            return direction, point + x[0] * e1 + x[1] * e2
+        d = direction + x[0] * e1 + x[1] * e2
+        return d / np.linalg.norm(d), point + x[2] * e1 + x[3] * e2
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        d, c = axis_of(x)
+        rel = points - c
+        h = rel @ d
+        r = np.linalg.norm(rel - h[:, None] * d, axis=1)
+        bins = np.floor((h - h.min()) / bin_m).astype(int)
+        total = np.bincount(bins, weights=r)
+        count = np.maximum(np.bincount(bins), 1)
+        return r - (total / count)[bins]
+
+    scale = [0.01, 0.01, 0.001, 0.001] if tilt else [0.001, 0.001]
+    fit = least_squares(residual, np.zeros(len(scale)), loss="soft_l1", f_scale=bin_m / 2, x_scale=scale)
+    return axis_of(fit.x)
+
+
+def spin_about(axis_obj: tuple[np.ndarray, np.ndarray], angle_deg: float) -> np.ndarray:
+    """The 4x4 rotation by ``angle_deg`` about the object-frame axis (direction, point)."""
+    direction, point = axis_obj
+    rot = rotation_about(direction, np.radians(angle_deg))
+    return make_pose(rot, point - rot @ point)
+
+
+def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig = SpinGraphConfig()
+                  ) -> SpinGraphResult:
+    """Corrections about the symmetry axis for every keyframe (see the module docstring); an empty result
+    when the object is not axis-symmetric or too few keyframes show a print."""
+    empty = SpinGraphResult({}, {}, None, 0, 0)
+    if len(views) < config.min_measured or not config.enabled:
+        return empty
+    if np.mean([v.low_texture for v in views]) < config.min_low_texture:
+        return empty  # the tracker followed points: its spin is measured already
+    axis = symmetry_axis(views, K, config)
+    if axis is None:
+        return empty
+    strips = _strips(views, K, axis, config)
+    measured = [i for i, s in enumerate(strips) if s is not None]
+    if len(measured) < config.min_measured:
+        return SpinGraphResult({}, {}, axis, len(measured), 0)
+    static = {(i, j): -_spin_between(views[i].ob_in_cam, views[j].ob_in_cam, axis[0])
+              for a, i in enumerate(measured) for j in measured[a + 1:]}
+    pairs = _pair_measurements(strips, measured, static, config)
+    if not pairs:
+        return SpinGraphResult({}, {}, axis, len(measured), 0)
+    pure = [False] + [_pure_spin(views[k - 1].ob_in_cam, views[k].ob_in_cam, axis, config.pure_spin_deg)
+                      for k in range(1, len(views))]
+    frames = [v.index for v in views]
+    # Pairs a few keyframes apart are reliable (their true shift is small); far pairs alias on repeated
+    # marks and static appearance. The near chain sets the corrections; a far pair is kept only where it
+    # agrees with it within a gate that grows with the distance, and then refines them.
+    near = [p for p in pairs if p[1] - p[0] <= config.near_keyframes]
+    if not near:
+        return SpinGraphResult({}, {}, axis, len(measured), 0)
+    delta = _solve(len(views), near, pure, frames, config)
+    far = [p for p in pairs if p[1] - p[0] > config.near_keyframes and
+           abs(_wrap(delta[p[1]] - delta[p[0]] - p[2])) <= max(config.far_gate_deg,
+                                                               config.far_gate_per_keyframe * (p[1] - p[0]))]
+    if far:
+        delta = _solve(len(views), near + far, pure, frames, config, start=delta)
+    everything = pairs
+    pairs = near + far
+    agree = float(np.mean([abs(_wrap(delta[j] - delta[i] - d)) <= 3.0 for i, j, d, _ in everything]))
+    corrections = {v.index: float(d) for v, d in zip(views, delta)}
+    poses = {v.index: v.ob_in_cam @ spin_about(axis, d) for v, d in zip(views, delta) if abs(d) > 1e-6}
+    return SpinGraphResult(corrections, poses, axis, len(measured), len(pairs), agree)
+
+
+# ------------------------------------------------------------------------------------------ strips
+@dataclass
+class _Strip:
+    values: np.ndarray   # [n_h, n_theta] float32, zero where empty; each height row has zero mean
+    valid: np.ndarray    # [n_h, n_theta] float32 0/1
+
+
+def _pure_spin(pose_a: np.ndarray, pose_b: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray], tol_deg: float
+               ) -> bool:
+    """True when ``pose_b`` differs from ``pose_a`` by a rotation about the object axis (off-axis part
+    under ``tol_deg``): the camera then sees the same surface geometry at every pixel."""
+    relative = pose_a[:3, :3].T @ pose_b[:3, :3]  # object frame: R_a⁻¹ R_b
+    rotvec = Rotation.from_matrix(relative).as_rotvec()
+    direction = axis_obj[0]
+    off_axis = rotvec - (rotvec @ direction) * direction
+    return float(np.degrees(np.linalg.norm(off_axis))) <= tol_deg
+
+
+def _strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
+            config: SpinGraphConfig) -> list[_Strip | None]:
+    direction, point = axis_obj
+    e1 = np.cross(direction, [1.0, 0.0, 0.0] if abs(direction[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(direction, e1)
+    heights = []
+    for view in views:  # the height range of the object along the axis
+        cam = _masked_points(view, K, 0)[0]
+        if len(cam):
+            heights.append(((transform_points(invert_pose(view.ob_in_cam), cam) - point) @ direction))
+    if not heights:
+        return [None] * len(views)
+    every = np.concatenate(heights)
+    h_lo, h_hi = np.percentile(every, 0.5), np.percentile(every, 99.5)
+    n_h = max(1, int(np.ceil((h_hi - h_lo) / config.bin_m)))
+    n_t = int(round(360.0 / config.bin_deg))
+    strips: list[_Strip | None] = []
+    for k, view in enumerate(views):
+        printed = _print_image(views, k, K, axis_obj, config)
+        if printed is None:
+            strips.append(None)
+            continue
+        cam, pixels = _masked_points(view, K, config.erode_px)
+        if len(cam) < 50:
+            strips.append(None)
+            continue
+        obj = transform_points(invert_pose(view.ob_in_cam), cam)
+        if config.recentre:  # the pose's translation error moves the axis off the view's own surface
+            point_k = _refine_axis(obj[::7], (direction, point), config.bin_m, tilt=False)[1]
+        else:
+            point_k = point
+        rel = obj - point_k
+        h = rel @ direction
+        radial = rel - h[:, None] * direction
+        theta = np.degrees(np.arctan2(radial @ e2, radial @ e1)) % 360.0
+        normal_cam = radial @ view.ob_in_cam[:3, :3].T
+        normal_cam /= np.linalg.norm(normal_cam, axis=1, keepdims=True) + 1e-12
+        facing = -(normal_cam * cam).sum(1) / (np.linalg.norm(cam, axis=1) + 1e-12)
+        row = np.floor((h - h_lo) / config.bin_m).astype(int)
+        col = np.floor(theta / config.bin_deg).astype(int) % n_t
+        keep = (facing >= config.min_facing) & (row >= 0) & (row < n_h)
+        flat = row[keep] * n_t + col[keep]
+        value = printed[pixels[keep, 1], pixels[keep, 0]].astype(np.float64)
+        total = np.bincount(flat, weights=value, minlength=n_h * n_t).reshape(n_h, n_t)
+        count = np.bincount(flat, minlength=n_h * n_t).reshape(n_h, n_t)
+        valid = count > 0
+        if config.trim_deg > 0:  # the window's edges in angle: the silhouette and the terminator stay there
+            reach = int(round(config.trim_deg / config.bin_deg))
+            filled = _roll_all(_roll_any(valid, 3), 3)          # the window without its sampling holes
+            valid &= _roll_all(filled, reach)
+        mean = np.where(valid, total / np.maximum(count, 1), 0.0)
+        if config.blur_bins > 0:  # normalised convolution: thin marks tolerate a bin of misalignment
+            weight = cv2.GaussianBlur(valid.astype(np.float32), (1, 0), sigmaX=1e-3, sigmaY=config.blur_bins)
+            mean = cv2.GaussianBlur((mean * valid).astype(np.float32), (1, 0), sigmaX=1e-3, sigmaY=config.blur_bins
+                                    ) / np.maximum(weight, 1e-6)
+        row_mean = mean.sum(1, keepdims=True) / np.maximum(valid.sum(1, keepdims=True), 1)
+        values = np.where(valid, mean - row_mean, 0.0)  # a band running round the axis says nothing
+        strips.append(_Strip(values.astype(np.float32), valid.astype(np.float32)))
+    return strips
+
+
+def _roll_any(grid: np.ndarray, reach: int) -> np.ndarray:
+    """Circular dilation along the angle axis (axis 1) by ``reach`` bins."""
+    return np.logical_or.reduce([np.roll(grid, shift, axis=1) for shift in range(-reach, reach + 1)])
+
+
+def _roll_all(grid: np.ndarray, reach: int) -> np.ndarray:
+    """Circular erosion along the angle axis (axis 1) by ``reach`` bins."""
+    return np.logical_and.reduce([np.roll(grid, shift, axis=1) for shift in range(-reach, reach + 1)])
+
+
+def _masked_points(view: SpinView, K: np.ndarray, erode_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame points [P, 3] and their pixels [P, 2] (u, v) of the (eroded) mask with depth."""
+    mask = view.mask.astype(np.uint8)
+    if erode_px:
+        mask = cv2.erode(mask, np.ones((3, 3), np.uint8), iterations=erode_px)
+    v, u = np.nonzero((mask > 0) & (view.depth_m > 0))
+    z = view.depth_m[v, u].astype(np.float64)
+    cam = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
+    return cam, np.stack([u, v], axis=1)
+
+
+def _print_image(views: list[SpinView], k: int, K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
+                 config: SpinGraphConfig) -> np.ndarray | None:
+    """Keyframe ``k``'s grey image divided by the median of up to ``background_views`` keyframes that
+    differ from it by a pure spin (spread over the sequence), locally normalised; None with too few."""
+    view = views[k]
+    partners = [j for j in range(len(views))
+                if j != k and _pure_spin(view.ob_in_cam, views[j].ob_in_cam, axis_obj, config.pure_spin_deg)]
+    if len(partners) < config.min_background_views:
+        return None
+    if len(partners) > config.background_views:
+        partners = [partners[i] for i in np.linspace(0, len(partners) - 1, config.background_views).round().astype(int)]
+    box = mask_box(view.mask)
+    if box is None:
+        return None
+    direction, point = axis_obj
+    on_axis_cam = transform_points(view.ob_in_cam, point[None])
+    centre = project(on_axis_cam, K)[0]
+    shifts = [centre - project(transform_points(views[j].ob_in_cam, point[None]), K)[0] for j in partners]
+    background = static_background([views[j].gray for j in partners] + [view.gray], shifts + [np.zeros(2)], box)
+    x0, y0, x1, y1 = box
+    contrast = np.zeros(view.gray.shape, np.float32)
+    contrast[y0:y1, x0:x1] = np.log((view.gray[y0:y1, x0:x1].astype(np.float32) + 4.0) / (background + 4.0))
+    return contrast
+
+
+# ------------------------------------------------------------------------------------------ pairs
+def _spin_between(pose_a: np.ndarray, pose_b: np.ndarray, direction: np.ndarray) -> float:
+    """The rotation from ``pose_a`` to ``pose_b`` about the object axis ``direction``, degrees."""
+    rotvec = Rotation.from_matrix(pose_a[:3, :3].T @ pose_b[:3, :3]).as_rotvec()
+    return float(np.degrees(rotvec @ direction))
+
+
+def _pair_measurements(strips: list[_Strip | None], measured: list[int], static: dict[tuple[int, int], float],
+                       config: SpinGraphConfig) -> list[tuple[int, int, float, float]]:
+    """(i, j, δ_j − δ_i in degrees, weight) for every pair of strips with a distinct correlation peak.
+    ``static[(i, j)]`` is the shift at which appearance fixed to the camera (shading the background did not
+    remove, a busy print's median) lines up: the correlation there is ignored (±``static_exclusion_deg``),
+    and pairs turned less than twice that apart are not measured."""
+    n_t = strips[measured[0]].values.shape[1]
+    spectra = {}
+    for i in measured:
+        s = strips[i]
+        spectra[i] = (np.fft.rfft(s.values, axis=1), np.fft.rfft(s.valid, axis=1),
+                      np.fft.rfft(s.values ** 2, axis=1))
+    shifts_deg = np.arange(n_t) * config.bin_deg
+    exclusion = int(round(config.exclusion_deg / config.bin_deg))
+    out = []
+    for a_pos, i in enumerate(measured):
+        fa, ma, qa = spectra[i]
+        for j in measured[a_pos + 1:]:
+            fb, mb, qb = spectra[j]
+            # c(s) = Σ_θ A(θ) B(θ + s), over the height rows.
+            corr = np.fft.irfft((np.conj(fa) * fb).sum(0), n=n_t)
+            overlap = np.fft.irfft((np.conj(ma) * mb).sum(0), n=n_t)
+            energy_a = np.fft.irfft((np.conj(qa) * mb).sum(0), n=n_t)
+            energy_b = np.fft.irfft((np.conj(ma) * qb).sum(0), n=n_t)
+            ncc = corr / np.sqrt(np.maximum(energy_a * energy_b, 1e-12))
+            ncc[overlap < config.min_overlap * min(strips[i].valid.sum(), strips[j].valid.sum())] = -1.0
+            if config.static_exclusion_deg > 0:
+                if abs(static[(i, j)]) < 2 * config.static_exclusion_deg:
+                    continue
+                ncc[np.abs(_wrap(shifts_deg - static[(i, j)])) <= config.static_exclusion_deg] = -1.0
+            best = int(np.argmax(ncc))
+            peak = float(ncc[best])
+            if peak < config.min_ncc:
+                continue
+            distance = np.abs((np.arange(n_t) - best + n_t // 2) % n_t - n_t // 2)
+            rival = float(ncc[distance > exclusion].max(initial=-1.0))
+            if peak - rival < config.min_margin:
+                continue
+            left, right = ncc[(best - 1) % n_t], ncc[(best + 1) % n_t]
+            offset = 0.0
+            curvature = left - 2 * peak + right
+            if curvature < 0 and left > -1 and right > -1:
+                offset = 0.5 * (left - right) / curvature
+            out.append((i, j, float(_wrap(shifts_deg[best] + offset * config.bin_deg)), peak))
+    return out
+
+
+# ------------------------------------------------------------------------------------------ solve
+def _wrap(angle_deg: np.ndarray | float) -> np.ndarray | float:
+    return (np.asarray(angle_deg) + 180.0) % 360.0 - 180.0
+
+
+def _solve(n: int, pairs: list[tuple[int, int, float, float]], pure: list[bool], frames: list[int],
+           config: SpinGraphConfig, start: np.ndarray | None = None) -> np.ndarray:
+    """Robust 1-D least squares for δ [n] (degrees): pair terms δ_j − δ_i = d_ij (graduated Cauchy),
+    the constant-rate prior across pure-spin keyframes, the constant-correction prior elsewhere, δ_0 = 0;
+    from ``start`` (with the narrowest two kernel scales only) when given."""
+    i_idx = np.array([p[0] for p in pairs])
+    j_idx = np.array([p[1] for p in pairs])
+    measured = np.array([p[2] for p in pairs])
+    base_weight = np.array([p[3] for p in pairs])
+    t = np.asarray(frames, dtype=np.float64)
+    rows_prior, rhs_prior = [], []
+    for k in range(1, n):
+        if pure[k] and k + 1 < n and pure[k + 1]:  # constant rate over k-1, k, k+1 (frame-time spacing)
+            a, b = t[k] - t[k - 1], t[k + 1] - t[k]
+            row = np.zeros(n)
+            row[k - 1], row[k], row[k + 1] = 1.0 / a, -(1.0 / a + 1.0 / b), 1.0 / b
+            rows_prior.append(row * config.rate_weight * np.sqrt(a * b))
+        elif not pure[k]:
+            row = np.zeros(n)
+            row[k - 1], row[k] = -1.0, 1.0
+            rows_prior.append(row * config.hold_weight)
+    anchor = np.zeros(n)
+    anchor[0] = 100.0
+    prior = np.array(rows_prior + [anchor]) if rows_prior else anchor[None]
+    delta = np.zeros(n) if start is None else start.copy()
+    for scale in config.kernel_deg if start is None else config.kernel_deg[-2:]:
+        for _ in range(5):
+            residual = _wrap(delta[j_idx] - delta[i_idx] - measured)
+            weight = base_weight / (1.0 + (residual / scale) ** 2)
+            rows = np.zeros((len(pairs), n))
+            rows[np.arange(len(pairs)), j_idx] = 1.0
+            rows[np.arange(len(pairs)), i_idx] = -1.0
+            sqrt_w = np.sqrt(weight)
+            # Linearised about delta: (δ_j − δ_i) − d wrapped = residual → solve for the step.
+            A = np.vstack([rows * sqrt_w[:, None], prior])
+            b = np.concatenate([-residual * sqrt_w, -prior @ delta])
+            step = np.linalg.lstsq(A, b, rcond=None)[0]
+            delta = delta + step
+            if np.abs(step).max() < 1e-3:
+                break
+    return delta - delta[0]

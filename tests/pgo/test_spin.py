@@ -1,0 +1,80 @@
+"""The offline spin graph: corrections about an axis-symmetric object's axis from its unwrapped print."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from gtr.geometry import canonical_first_pose, invert_pose
+from gtr.io.sequence import open_sequence
+from gtr.pgo.spin import SpinGraphConfig, SpinView, optimise_spin, spin_about, symmetry_axis
+from gtr.synth.generate import SynthSpec, generate_sequence
+from gtr.synth.trajectory import TurntableTrajectory
+
+ON = SpinGraphConfig(enabled=True)
+
+
+def _views(tmp_path_factory, name: str, spec: SynthSpec):
+    """Keyframe views at the true poses (gtr's object frame), and the sequence."""
+    seq = open_sequence(generate_sequence(spec, tmp_path_factory.mktemp(name), progress=False), check_images=False)
+    gt = seq.gt_poses()
+    first = canonical_first_pose(seq.depth_m(0), seq.K, seq.mask(0))
+    views = [SpinView(i, cv2.cvtColor(seq.rgb(i), cv2.COLOR_RGB2GRAY), seq.depth_m(i), seq.mask(i),
+                      gt[i] @ invert_pose(gt[0]) @ first) for i in range(len(seq))]
+    return views, seq
+
+
+@pytest.fixture(scope="module")
+def can_views(tmp_path_factory):
+    # A randomised can (dev seed) turning 7.5° per frame, no tilt.
+    spec = SynthSpec(object="can", frames=48, seed=1009, variety="random",
+                     trajectory=TurntableTrajectory(turn_fraction=1.0))
+    return _views(tmp_path_factory, "can", spec)
+
+
+def _spin_errors(views: list[SpinView], truth: list[np.ndarray], axis_obj) -> np.ndarray:
+    """Per view, the rotation (degrees) about the object axis between the view's pose and the truth."""
+    out = []
+    for view, true in zip(views, truth):
+        rotvec = Rotation.from_matrix(view.ob_in_cam[:3, :3].T @ true[:3, :3]).as_rotvec()
+        out.append(np.degrees(rotvec @ axis_obj[0]))
+    return np.abs(np.asarray(out))
+
+
+def test_a_spin_that_coasted_at_the_wrong_rate_is_corrected(can_views):
+    views, seq = can_views
+    truth = [v.ob_in_cam.copy() for v in views]
+    axis = symmetry_axis(views, seq.K, ON)
+    assert axis is not None
+    # The tracker under-turned by 0.4° per frame (the coasting of a wrong first rate): 18.8° at the end.
+    drifted = [SpinView(v.index, v.gray, v.depth_m, v.mask, v.ob_in_cam @ spin_about(axis, 0.4 * v.index))
+               for v in views]
+    before = _spin_errors(drifted, truth, axis)
+    assert before.max() > 18.0
+    result = optimise_spin(drifted, seq.K, ON)
+    assert result.pairs > 50
+    corrected = [SpinView(v.index, v.gray, v.depth_m, v.mask, result.poses.get(v.index, v.ob_in_cam))
+                 for v in drifted]
+    after = _spin_errors(corrected, truth, axis)
+    # Measured: the loop (the last views see the first views' print again) is closed, the drift in the
+    # middle of the turn is halved, not removed (the chain of near pairs is biased by static appearance).
+    assert after[-4:].max() < 2.0, after[-4:]
+    assert after.max() < 0.5 * before.max() and np.median(after) < 0.6 * np.median(before), (after, before)
+    assert result.corrections_deg[0] == 0.0  # the first keyframe defines the object frame
+
+
+def test_nothing_moves_when_the_tracker_saw_texture_or_the_graph_is_off(can_views):
+    views, seq = can_views
+    textured = [SpinView(v.index, v.gray, v.depth_m, v.mask, v.ob_in_cam, low_texture=False) for v in views]
+    assert optimise_spin(textured, seq.K, ON).poses == {}
+    assert optimise_spin(views, seq.K, SpinGraphConfig(enabled=False)).poses == {}
+
+
+def test_a_box_has_no_symmetry_axis(tmp_path_factory):
+    spec = SynthSpec(object="box", frames=24, seed=3, width=320, height=240,
+                     trajectory=TurntableTrajectory(turn_fraction=1.0))
+    views, seq = _views(tmp_path_factory, "box", spec)
+    assert symmetry_axis(views, seq.K, ON) is None
+    assert optimise_spin(views, seq.K, ON).poses == {}
