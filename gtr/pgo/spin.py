@@ -45,6 +45,7 @@ class SpinGraphConfig:
     erode_px: int = 3                 # away from the silhouette
     recentre: bool = True             # each keyframe's axis offset fitted to its own surface
     trim_deg: float = 8.0             # drop the strip's first and last degrees in angle
+    highpass_deg: float = 0.0         # strips high-passed along the angle (Gaussian σ, degrees; 0 = row mean only)
     blur_bins: float = 0.0            # strips blurred along the height by this σ (bins): an off-axis error shifts it
     pure_spin_deg: float = 3.0        # keyframes differing by a rotation about the axis up to this off-axis part
     background_views: int = 24        # static shading: median of up to this many pure-spin partners
@@ -52,12 +53,14 @@ class SpinGraphConfig:
     sigma_px: float = 2.0             # local normalisation of the print image
     min_overlap: float = 0.3          # a pair's strips overlap in this share of the smaller one's bins at the peak
     min_ncc: float = 0.35             # the correlation peak ...
-    min_margin: float = 0.08          # ... beats the best peak more than ``exclusion_deg`` away by this much
-    exclusion_deg: float = 10.0
+    min_margin: float = 0.08          # ... beats every other local maximum more than ``exclusion_deg`` away by this
+    exclusion_deg: float = 2.0
+    static_template: bool = False     # subtract the strips' median at the same camera angle
     static_exclusion_deg: float = 3.0  # ignore the correlation where camera-fixed appearance lines up
     near_keyframes: int = 6           # pairs up to this many keyframes apart set the corrections ...
     far_gate_deg: float = 5.0         # ... farther pairs must agree within max(this,
     far_gate_per_keyframe: float = 0.3  # this × keyframes apart)
+    rate_of: str = "turn"             # the constant-rate prior holds the corrected turn (turn) or the correction
     rate_weight: float = 4.0          # constant-rate prior (per keyframe, against one pair measurement)
     hold_weight: float = 1.0          # constant-correction prior where the keyframe is not a pure spin
     kernel_deg: tuple[float, ...] = (60.0, 30.0, 15.0, 8.0, 4.0, 2.0)   # graduated Cauchy scales
@@ -138,12 +141,14 @@ def _refine_axis(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m:
         h = rel @ d
         r = np.linalg.norm(rel - h[:, None] * d, axis=1)
         bins = np.floor((h - h.min()) / bin_m).astype(int)
-        total = np.bincount(bins, weights=r)
-        count = np.maximum(np.bincount(bins), 1)
-        return r - (total / count)[bins]
+        order = np.lexsort((r, bins))   # per-bin median radius: a nozzle or a handle does not pull it
+        starts = np.searchsorted(bins[order], np.arange(bins.max() + 1))
+        ends = np.searchsorted(bins[order], np.arange(bins.max() + 1), side="right")
+        median = r[order][np.clip((starts + ends - 1) // 2, 0, len(r) - 1)]
+        return r - median[bins]
 
     scale = [0.01, 0.01, 0.001, 0.001] if tilt else [0.001, 0.001]
-    fit = least_squares(residual, np.zeros(len(scale)), loss="soft_l1", f_scale=bin_m / 2, x_scale=scale)
+    fit = least_squares(residual, np.zeros(len(scale)), loss="cauchy", f_scale=bin_m / 2, x_scale=scale)
     return axis_of(fit.x)
 
 
@@ -168,6 +173,8 @@ def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig 
         return empty
     strips = _strips(views, K, axis, config)
     measured = [i for i, s in enumerate(strips) if s is not None]
+    if config.static_template and len(measured) >= config.min_background_views:
+        _remove_static_template(strips, measured, views, axis, config)
     if len(measured) < config.min_measured:
         return SpinGraphResult({}, {}, axis, len(measured), 0)
     static = {(i, j): -_spin_between(views[i].ob_in_cam, views[j].ob_in_cam, axis[0])
@@ -178,18 +185,22 @@ def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig 
     pure = [False] + [_pure_spin(views[k - 1].ob_in_cam, views[k].ob_in_cam, axis, config.pure_spin_deg)
                       for k in range(1, len(views))]
     frames = [v.index for v in views]
+    turned = None
+    if config.rate_of == "turn":
+        steps = [_spin_between(a.ob_in_cam, b.ob_in_cam, axis[0]) for a, b in zip(views[:-1], views[1:])]
+        turned = np.concatenate([[0.0], np.cumsum(steps)])
     # Pairs a few keyframes apart are reliable (their true shift is small); far pairs alias on repeated
     # marks and static appearance. The near chain sets the corrections; a far pair is kept only where it
     # agrees with it within a gate that grows with the distance, and then refines them.
     near = [p for p in pairs if p[1] - p[0] <= config.near_keyframes]
     if not near:
         return SpinGraphResult({}, {}, axis, len(measured), 0)
-    delta = _solve(len(views), near, pure, frames, config)
+    delta = _solve(len(views), near, pure, frames, config, turned=turned)
     far = [p for p in pairs if p[1] - p[0] > config.near_keyframes and
            abs(_wrap(delta[p[1]] - delta[p[0]] - p[2])) <= max(config.far_gate_deg,
                                                                config.far_gate_per_keyframe * (p[1] - p[0]))]
     if far:
-        delta = _solve(len(views), near + far, pure, frames, config, start=delta)
+        delta = _solve(len(views), near + far, pure, frames, config, start=delta, turned=turned)
     everything = pairs
     pairs = near + far
     agree = float(np.mean([abs(_wrap(delta[j] - delta[i] - d)) <= 3.0 for i, j, d, _ in everything]))
@@ -272,8 +283,14 @@ def _strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np
             weight = cv2.GaussianBlur(valid.astype(np.float32), (1, 0), sigmaX=1e-3, sigmaY=config.blur_bins)
             mean = cv2.GaussianBlur((mean * valid).astype(np.float32), (1, 0), sigmaX=1e-3, sigmaY=config.blur_bins
                                     ) / np.maximum(weight, 1e-6)
-        row_mean = mean.sum(1, keepdims=True) / np.maximum(valid.sum(1, keepdims=True), 1)
-        values = np.where(valid, mean - row_mean, 0.0)  # a band running round the axis says nothing
+        if config.highpass_deg > 0:  # only fine structure along the angle: broad peaks of print and static merge
+            sigma = config.highpass_deg / config.bin_deg
+            weight = cv2.GaussianBlur(valid.astype(np.float32), (0, 1), sigmaX=sigma, sigmaY=1e-3)
+            smooth = cv2.GaussianBlur((mean * valid).astype(np.float32), (0, 1), sigmaX=sigma, sigmaY=1e-3)
+            values = np.where(valid, mean - smooth / np.maximum(weight, 1e-6), 0.0)
+        else:
+            row_mean = mean.sum(1, keepdims=True) / np.maximum(valid.sum(1, keepdims=True), 1)
+            values = np.where(valid, mean - row_mean, 0.0)  # a band running round the axis says nothing
         strips.append(_Strip(values.astype(np.float32), valid.astype(np.float32)))
     return strips
 
@@ -286,6 +303,27 @@ def _roll_any(grid: np.ndarray, reach: int) -> np.ndarray:
 def _roll_all(grid: np.ndarray, reach: int) -> np.ndarray:
     """Circular erosion along the angle axis (axis 1) by ``reach`` bins."""
     return np.logical_and.reduce([np.roll(grid, shift, axis=1) for shift in range(-reach, reach + 1)])
+
+
+def _remove_static_template(strips: list[_Strip | None], measured: list[int], views: list[SpinView],
+                            axis_obj: tuple[np.ndarray, np.ndarray], config: SpinGraphConfig) -> None:
+    """Subtract, in place, what the strips share at the same angle *seen from the camera*: appearance
+    fixed to the camera (residual shading, highlights, a busy print's median) sits at a fixed camera
+    angle, so the per-bin median of the strips turned back by the keyframes' estimated spin is that
+    residue, while the print, spread over the turn, averages out."""
+    n_t = strips[measured[0]].values.shape[1]
+    turned = [0.0]
+    for a, b in zip(measured[:-1], measured[1:]):
+        turned.append(turned[-1] + _spin_between(views[a].ob_in_cam, views[b].ob_in_cam, axis_obj[0]))
+    shifts = [-int(round(t / config.bin_deg)) for t in turned]   # object angle → camera angle
+    values = np.stack([np.roll(strips[k].values, sh, axis=1) for k, sh in zip(measured, shifts)])
+    valid = np.stack([np.roll(strips[k].valid, sh, axis=1) for k, sh in zip(measured, shifts)]) > 0
+    enough = valid.sum(0) >= config.min_background_views
+    template = np.where(enough, np.nanmedian(np.where(valid, values, np.nan), axis=0), 0.0)
+    template = np.nan_to_num(template).astype(np.float32)
+    for k, sh in zip(measured, shifts):
+        strip = strips[k]
+        strip.values = np.where(strip.valid > 0, strip.values - np.roll(template, -sh, axis=1), 0.0).astype(np.float32)
 
 
 def _masked_points(view: SpinView, K: np.ndarray, erode_px: int) -> tuple[np.ndarray, np.ndarray]:
@@ -366,7 +404,9 @@ def _pair_measurements(strips: list[_Strip | None], measured: list[int], static:
             if peak < config.min_ncc:
                 continue
             distance = np.abs((np.arange(n_t) - best + n_t // 2) % n_t - n_t // 2)
-            rival = float(ncc[distance > exclusion].max(initial=-1.0))
+            # The best other local maximum (a periodic print's next stripe), not the peak's own shoulder.
+            peaks = (ncc > np.roll(ncc, 1)) & (ncc >= np.roll(ncc, -1)) & (distance > exclusion)
+            rival = float(ncc[peaks].max(initial=-1.0))
             if peak - rival < config.min_margin:
                 continue
             left, right = ncc[(best - 1) % n_t], ncc[(best + 1) % n_t]
@@ -384,7 +424,8 @@ def _wrap(angle_deg: np.ndarray | float) -> np.ndarray | float:
 
 
 def _solve(n: int, pairs: list[tuple[int, int, float, float]], pure: list[bool], frames: list[int],
-           config: SpinGraphConfig, start: np.ndarray | None = None) -> np.ndarray:
+           config: SpinGraphConfig, start: np.ndarray | None = None, turned: np.ndarray | None = None
+           ) -> np.ndarray:
     """Robust 1-D least squares for δ [n] (degrees): pair terms δ_j − δ_i = d_ij (graduated Cauchy),
     the constant-rate prior across pure-spin keyframes, the constant-correction prior elsewhere, δ_0 = 0;
     from ``start`` (with the narrowest two kernel scales only) when given."""
@@ -399,14 +440,20 @@ def _solve(n: int, pairs: list[tuple[int, int, float, float]], pure: list[bool],
             a, b = t[k] - t[k - 1], t[k + 1] - t[k]
             row = np.zeros(n)
             row[k - 1], row[k], row[k + 1] = 1.0 / a, -(1.0 / a + 1.0 / b), 1.0 / b
-            rows_prior.append(row * config.rate_weight * np.sqrt(a * b))
+            row = row * config.rate_weight * np.sqrt(a * b)
+            rows_prior.append(row)
+            # The turn, not the correction, keeps its rate: row · (ψ + δ) = 0 with ψ the estimated spin.
+            rhs_prior.append(-float(row @ turned) if turned is not None else 0.0)
         elif not pure[k]:
             row = np.zeros(n)
             row[k - 1], row[k] = -1.0, 1.0
             rows_prior.append(row * config.hold_weight)
+            # Not a pure spin (the tilt): no turn about the axis, as the tracker's coasting stop assumes.
+            rhs_prior.append(-float(row @ turned) * config.hold_weight if turned is not None else 0.0)
     anchor = np.zeros(n)
     anchor[0] = 100.0
     prior = np.array(rows_prior + [anchor]) if rows_prior else anchor[None]
+    prior_target = np.array(rhs_prior + [0.0])
     delta = np.zeros(n) if start is None else start.copy()
     for scale in config.kernel_deg if start is None else config.kernel_deg[-2:]:
         for _ in range(5):
@@ -418,7 +465,7 @@ def _solve(n: int, pairs: list[tuple[int, int, float, float]], pure: list[bool],
             sqrt_w = np.sqrt(weight)
             # Linearised about delta: (δ_j − δ_i) − d wrapped = residual → solve for the step.
             A = np.vstack([rows * sqrt_w[:, None], prior])
-            b = np.concatenate([-residual * sqrt_w, -prior @ delta])
+            b = np.concatenate([-residual * sqrt_w, prior_target - prior @ delta])
             step = np.linalg.lstsq(A, b, rcond=None)[0]
             delta = delta + step
             if np.abs(step).max() < 1e-3:

@@ -58,10 +58,9 @@ def test_a_spin_that_coasted_at_the_wrong_rate_is_corrected(can_views):
     corrected = [SpinView(v.index, v.gray, v.depth_m, v.mask, result.poses.get(v.index, v.ob_in_cam))
                  for v in drifted]
     after = _spin_errors(corrected, truth, axis)
-    # Measured: the loop (the last views see the first views' print again) is closed, the drift in the
-    # middle of the turn is halved, not removed (the chain of near pairs is biased by static appearance).
-    assert after[-4:].max() < 2.0, after[-4:]
-    assert after.max() < 0.5 * before.max() and np.median(after) < 0.6 * np.median(before), (after, before)
+    # Measured: median 1.9°, worst 2.6° (from 9.4° and 18.8°); the near pairs read a little toward the
+    # shift where camera-fixed appearance lines up, so a small part of the drift stays.
+    assert np.median(after) < 2.5 and after.max() < 3.5, (np.median(after), after.max())
     assert result.corrections_deg[0] == 0.0  # the first keyframe defines the object frame
 
 
