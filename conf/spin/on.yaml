@@ -10,7 +10,8 @@ min_facing: 0.35           # surface facing the camera at least this much (cosin
 erode_px: 3
 recentre: true             # each keyframe's axis offset fitted to its own surface
 trim_deg: 8.0              # the strip's first and last degrees dropped (silhouette, terminator)
-blur_bins: 0.0
+highpass_deg: 0.0          # high-pass along the angle (0 = each height row's mean removed only)
+blur_bins: 0.0             # blur along the height (bins)
 pure_spin_deg: 3.0         # keyframes that differ by a rotation about the axis (off-axis part below this)
 background_views: 24       # static shading = median of up to this many of them
 min_background_views: 6
@@ -18,12 +19,14 @@ sigma_px: 2.0
 min_overlap: 0.3           # pairs overlap in this share of the smaller strip at the peak
 min_ncc: 0.35
 min_margin: 0.08           # the peak beats any other more than exclusion_deg away by this
-exclusion_deg: 10.0
+exclusion_deg: 2.0         # (every other local maximum of the correlation)
+static_template: false     # subtract the strips' median at the same camera angle (over-corrects: off)
 static_exclusion_deg: 3.0  # the shift where camera-fixed appearance lines up is ignored
 near_keyframes: 6          # pairs up to this far apart set the corrections ...
 far_gate_deg: 5.0          # ... farther ones must agree within max(far_gate_deg,
 far_gate_per_keyframe: 0.3 #    far_gate_per_keyframe x keyframes apart)
+rate_of: turn              # the constant-rate prior holds the corrected turn (turn) or the correction (correction)
 rate_weight: 4.0           # constant-rate prior over pure-spin keyframes
-hold_weight: 1.0           # constant-correction prior elsewhere
+hold_weight: 1.0           # elsewhere (the tilt): no turn about the axis
 kernel_deg: [60.0, 30.0, 15.0, 8.0, 4.0, 2.0]
 min_measured: 3

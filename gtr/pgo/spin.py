@@ -66,6 +66,11 @@ class SpinGraphConfig:
     kernel_deg: tuple[float, ...] = (60.0, 30.0, 15.0, 8.0, 4.0, 2.0)   # graduated Cauchy scales
     min_measured: int = 3             # keyframes with a print strip needed to do anything
 
+    def __post_init__(self) -> None:
+        if self.rate_of not in ("turn", "correction"):
+            raise ValueError(f"spin.rate_of must be turn or correction, got {self.rate_of!r}")
+        object.__setattr__(self, "kernel_deg", tuple(float(k) for k in self.kernel_deg))
+
 
 @dataclass
 class SpinView:

@@ -122,7 +122,7 @@ class TrackerConfig:
         if isinstance(self.pgo, dict):
             self.pgo = PGOConfig(**self.pgo)
         if isinstance(self.spin, dict):
-            self.spin = SpinGraphConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in self.spin.items()})
+            self.spin = SpinGraphConfig(**self.spin)
         if isinstance(self.splat, dict):
             self.splat = SplatRefineConfig(**self.splat)
         if self.mode not in MODES:

@@ -52,3 +52,19 @@ def test_pgo_groups_compose(pgo, enabled, offline):
     assert config.pgo.enabled is enabled and config.pgo.offline is offline
     if enabled or offline:
         assert config.pgo.deltas_px == (32.0, 8.0, 2.0) and config.pgo.kernel == "cauchy"
+
+
+@pytest.mark.parametrize("spin, enabled", [("on", True), ("off", False)])
+def test_spin_groups_compose_to_the_dataclass_defaults(spin, enabled):
+    import dataclasses
+
+    from gtr.pgo.spin import SpinGraphConfig
+
+    with initialize_config_module("conf", version_base=None):
+        cfg = compose("config", overrides=[f"spin={spin}", "input=x", "output=y"])
+    config = tracker_config(OmegaConf.to_container(cfg.tracker, resolve=True),
+                            OmegaConf.to_container(cfg.refine, resolve=True),
+                            OmegaConf.to_container(cfg.pgo, resolve=True),
+                            OmegaConf.to_container(cfg.spin, resolve=True))
+    assert config.spin.enabled is enabled
+    assert dataclasses.asdict(config.spin) == dataclasses.asdict(dataclasses.replace(SpinGraphConfig(), enabled=enabled))
