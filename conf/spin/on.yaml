@@ -2,6 +2,7 @@
 # re-measured from every keyframe's unwrapped print and the keyframes corrected (README "Spin graph").
 enabled: true
 min_low_texture: 0.5       # only where this share of keyframes was low-texture (the tracker had no points)
+min_axis_fit: 0.95         # a surface of revolution: this share of the mantle within 1.5 mm of the radius profile
 axis_ratio: 0.02           # the fused model is axis-symmetric: its weakest rotation below this share
 voxel_m: 0.004
 bin_deg: 1.0               # unwrapped strips: angle bins (degrees) ...
@@ -22,6 +23,7 @@ min_margin: 0.08           # the peak beats any other more than exclusion_deg aw
 exclusion_deg: 2.0         # (every other local maximum of the correlation)
 static_template: false     # subtract the strips' median at the same camera angle (over-corrects: off)
 static_exclusion_deg: 3.0  # the shift where camera-fixed appearance lines up is ignored
+min_coverage: 0.5          # near pairs span at least this share of the pure-spin keyframe intervals
 near_keyframes: 6          # pairs up to this far apart set the corrections ...
 far_gate_deg: 5.0          # ... farther ones must agree within max(far_gate_deg,
 far_gate_per_keyframe: 0.3 #    far_gate_per_keyframe x keyframes apart)

@@ -37,6 +37,7 @@ class SpinGraphConfig:
 
     enabled: bool = False
     min_low_texture: float = 0.5      # only where this share of keyframes was low-texture (the tracker had no points)
+    min_axis_fit: float = 0.95        # share of the mantle within 1.5 mm of the radius profile (0 = no check)
     axis_ratio: float = 0.02          # the fused model is axis-symmetric: its weakest rotation below this share
     voxel_m: float = 0.004            # fused model for the axis
     bin_deg: float = 1.0              # unwrapped strip: angle bins ...
@@ -57,6 +58,7 @@ class SpinGraphConfig:
     exclusion_deg: float = 2.0
     static_template: bool = False     # subtract the strips' median at the same camera angle
     static_exclusion_deg: float = 3.0  # ignore the correlation where camera-fixed appearance lines up
+    min_coverage: float = 0.5         # near pairs span at least this share of the pure-spin keyframe intervals
     near_keyframes: int = 6           # pairs up to this many keyframes apart set the corrections ...
     far_gate_deg: float = 5.0         # ... farther pairs must agree within max(this,
     far_gate_per_keyframe: float = 0.3  # this × keyframes apart)
@@ -99,6 +101,7 @@ class SpinGraphResult:
     measured: int                         # keyframes with a print strip
     pairs: int                            # pair measurements kept
     agreement: float = 0.0                # share of all measured pairs within 3° of the solution
+    coverage: float = 0.0                 # share of the pure-spin keyframe intervals inside a near pair
 
     @property
     def max_correction_deg(self) -> float:
@@ -119,7 +122,35 @@ def symmetry_axis(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig
         return None
     target = GeometricTarget(model.points, model.points, model.normals)
     axis = blind_rotation_axis(np.eye(4), target, config.axis_ratio)
-    return None if axis is None else _refine_axis(model.points, axis, config.bin_m)
+    if axis is None:
+        return None
+    side = np.abs(model.normals @ axis[0]) < 0.5   # the mantle: a cap's radius varies at one height
+    if side.sum() < 100:
+        return None
+    axis = _refine_axis(model.points[side], axis, config.bin_m)
+    if config.min_axis_fit > 0 and _axis_fit(model.points[side], axis, config.bin_m) < config.min_axis_fit:
+        return None  # not a surface of revolution (a nozzle, a hood, a handle): the strips would be skewed
+    return axis
+
+
+def _axis_fit(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: float, tol_m: float = 0.0015
+              ) -> float:
+    """Share of ``points`` within ``tol_m`` of the per-height median radius about ``axis``."""
+    return float(np.mean(np.abs(_radius_residual(points, axis, bin_m)) < tol_m))
+
+
+def _radius_residual(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: float) -> np.ndarray:
+    """Each point's radius about ``axis`` minus the median radius of its height bin (metres)."""
+    d, c = axis
+    rel = points - c
+    h = rel @ d
+    r = np.linalg.norm(rel - h[:, None] * d, axis=1)
+    bins = np.floor((h - h.min()) / bin_m).astype(int)
+    order = np.lexsort((r, bins))   # per-bin median radius: a nozzle or a handle does not pull it
+    starts = np.searchsorted(bins[order], np.arange(bins.max() + 1))
+    ends = np.searchsorted(bins[order], np.arange(bins.max() + 1), side="right")
+    median = r[order][np.clip((starts + ends - 1) // 2, 0, len(r) - 1)]
+    return r - median[bins]
 
 
 def _refine_axis(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: float, tilt: bool = True
@@ -141,16 +172,7 @@ def _refine_axis(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m:
         return d / np.linalg.norm(d), point + x[2] * e1 + x[3] * e2
 
     def residual(x: np.ndarray) -> np.ndarray:
-        d, c = axis_of(x)
-        rel = points - c
-        h = rel @ d
-        r = np.linalg.norm(rel - h[:, None] * d, axis=1)
-        bins = np.floor((h - h.min()) / bin_m).astype(int)
-        order = np.lexsort((r, bins))   # per-bin median radius: a nozzle or a handle does not pull it
-        starts = np.searchsorted(bins[order], np.arange(bins.max() + 1))
-        ends = np.searchsorted(bins[order], np.arange(bins.max() + 1), side="right")
-        median = r[order][np.clip((starts + ends - 1) // 2, 0, len(r) - 1)]
-        return r - median[bins]
+        return _radius_residual(points, axis_of(x), bin_m)
 
     scale = [0.01, 0.01, 0.001, 0.001] if tilt else [0.001, 0.001]
     fit = least_squares(residual, np.zeros(len(scale)), loss="cauchy", f_scale=bin_m / 2, x_scale=scale)
@@ -209,9 +231,16 @@ def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig 
     everything = pairs
     pairs = near + far
     agree = float(np.mean([abs(_wrap(delta[j] - delta[i] - d)) <= 3.0 for i, j, d, _ in everything]))
+    spanned = np.zeros(len(views) - 1, bool)   # keyframe intervals inside a near pair
+    for i, j, _, _ in near:
+        spanned[i:j] = True
+    turning = np.array(pure[1:], bool)
+    coverage = float(spanned[turning].mean()) if turning.any() else 0.0
+    if coverage < config.min_coverage:  # a few pairs would set the rate of the whole turn
+        return SpinGraphResult({}, {}, axis, len(measured), len(pairs), agree, coverage)
     corrections = {v.index: float(d) for v, d in zip(views, delta)}
     poses = {v.index: v.ob_in_cam @ spin_about(axis, d) for v, d in zip(views, delta) if abs(d) > 1e-6}
-    return SpinGraphResult(corrections, poses, axis, len(measured), len(pairs), agree)
+    return SpinGraphResult(corrections, poses, axis, len(measured), len(pairs), agree, coverage)
 
 
 # ------------------------------------------------------------------------------------------ strips
