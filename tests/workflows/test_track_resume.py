@@ -103,6 +103,39 @@ def test_offline_loop_closure_rewrites_the_poses_once_and_forgets_the_stale_mesh
     np.testing.assert_array_equal(RunStore.open(store_path).poses(), corrected)
 
 
+def test_the_spin_graph_rewrites_the_poses_once_and_forgets_the_stale_mesh(tmp_path):
+    from gtr.geometry import geodesic_deg, invert_pose
+    from gtr.pgo.spin import SpinGraphConfig
+
+    # A randomised can (dev seed 1000) turning 6° per frame: the online tracker loses most of the turn.
+    spec = SynthSpec(object="can", frames=60, seed=1000, variety="random",
+                     trajectory=TurntableTrajectory(turn_fraction=1.0))
+    seq_dir = generate_sequence(spec, tmp_path / "seq", progress=False)
+    store_path = tmp_path / "run.zarr"
+    ingest_sequence(str(seq_dir), str(store_path), progress=False)
+    TrackingActor(str(store_path), dataclasses.asdict(TrackerConfig())).run(progress=False)
+    tracked = RunStore.open(store_path).poses()
+    RunStore.open(store_path).mark_stage_done("recon", {"vertices": 1})    # a mesh built from those poses
+
+    spin = dataclasses.asdict(TrackerConfig(spin=SpinGraphConfig(enabled=True)))
+    summary = TrackingActor(str(store_path), spin).run(progress=False)
+    store = RunStore.open(store_path)
+    assert summary["tracked"] == 0 and summary["spin_graph"]["keyframes_moved"] > 0
+    assert store.stage_done("spin_graph") and not store.stage_done("recon")
+    corrected = store.poses()
+    np.testing.assert_allclose(corrected[0], tracked[0], atol=1e-12)        # the first keyframe is the gauge
+    gt = store.gt_poses()
+
+    def mean_error(poses):
+        return np.mean([geodesic_deg((p @ invert_pose(poses[0]))[:3, :3], (g @ invert_pose(gt[0]))[:3, :3])
+                        for p, g in zip(poses, gt)])
+
+    assert mean_error(tracked) > 30.0 and mean_error(corrected) < 2.0, (mean_error(tracked), mean_error(corrected))
+    again = TrackingActor(str(store_path), spin).run(progress=False)         # done once: not run again
+    assert again["spin_graph"] is None
+    np.testing.assert_array_equal(RunStore.open(store_path).poses(), corrected)
+
+
 def test_print_images_hold_a_sparse_print_can_and_a_stopped_coast_resumes_identically(tmp_path):
     """A can with a few sparse marks (randomised development seed 1000, 640x480: its marks are 1–2 px at
     320x240) turning 4° per frame, then tilting. The spin scan on print images (static shading divided
