@@ -14,6 +14,7 @@ trim_deg: 8.0              # the strip's first and last degrees dropped (silhoue
 highpass_deg: 0.0          # high-pass along the angle (0 = each height row's mean removed only)
 blur_bins: 0.0             # blur along the height (bins)
 pure_spin_deg: 3.0         # keyframes that differ by a rotation about the axis (off-axis part below this)
+max_off_axis_share: 0.5    # ... and, for the constant-rate prior, off-axis part at most this share of the turn
 background_views: 24       # static shading = median of up to this many of them
 min_background_views: 6
 sigma_px: 2.0

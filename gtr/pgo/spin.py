@@ -48,6 +48,7 @@ class SpinGraphConfig:
     trim_deg: float = 8.0             # drop the strip's first and last degrees in angle
     highpass_deg: float = 0.0         # strips high-passed along the angle (Gaussian σ, degrees; 0 = row mean only)
     blur_bins: float = 0.0            # strips blurred along the height by this σ (bins): an off-axis error shifts it
+    max_off_axis_share: float = 0.5   # ... and, for the constant-rate prior, at most this share of the turn
     pure_spin_deg: float = 3.0        # keyframes differing by a rotation about the axis up to this off-axis part
     background_views: int = 24        # static shading: median of up to this many pure-spin partners
     min_background_views: int = 6
@@ -209,8 +210,8 @@ def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig 
     pairs = _pair_measurements(strips, measured, static, config)
     if not pairs:
         return SpinGraphResult({}, {}, axis, len(measured), 0)
-    pure = [False] + [_pure_spin(views[k - 1].ob_in_cam, views[k].ob_in_cam, axis, config.pure_spin_deg)
-                      for k in range(1, len(views))]
+    pure = [False] + [_turning(views[k - 1].ob_in_cam, views[k].ob_in_cam, axis, config.pure_spin_deg,
+                               config.max_off_axis_share) for k in range(1, len(views))]
     frames = [v.index for v in views]
     turned = None
     if config.rate_of == "turn":
@@ -259,6 +260,17 @@ def _pure_spin(pose_a: np.ndarray, pose_b: np.ndarray, axis_obj: tuple[np.ndarra
     direction = axis_obj[0]
     off_axis = rotvec - (rotvec @ direction) * direction
     return float(np.degrees(np.linalg.norm(off_axis))) <= tol_deg
+
+
+def _turning(pose_a: np.ndarray, pose_b: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray], tol_deg: float,
+             max_share: float) -> bool:
+    """A pure spin (:func:`_pure_spin`) whose off-axis part is also at most ``max_share`` of the turn about
+    the axis: where a turntable stops and the tilt begins, the first tilt steps are small enough to pass
+    ``tol_deg`` but are not a turn."""
+    rotvec = Rotation.from_matrix(pose_a[:3, :3].T @ pose_b[:3, :3]).as_rotvec()
+    about = float(rotvec @ axis_obj[0])
+    off_axis = float(np.linalg.norm(rotvec - about * axis_obj[0]))
+    return np.degrees(off_axis) <= tol_deg and off_axis <= max_share * abs(about)
 
 
 def _strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
