@@ -384,6 +384,15 @@ class RunStore:
         """The settings / input fingerprint ``stage`` last ran with (None: not recorded)."""
         return dict(self.group.attrs.get("fingerprints", {})).get(stage)
 
+    def fingerprints(self) -> dict[str, dict]:
+        """Every recorded stage fingerprint (stage -> the settings or input files it last ran with)."""
+        return {k: dict(v) for k, v in dict(self.group.attrs.get("fingerprints", {})).items()}
+
+    def stage_info(self) -> dict[str, dict]:
+        """The finished whole-run stages and what each recorded when it was marked done."""
+        return {k: dict(v) if isinstance(v, dict) else {"value": v}
+                for k, v in dict(self.group.attrs.get("stages", {})).items()}
+
     def set_fingerprint(self, stage: str, value: dict) -> None:
         fingerprints = dict(self.group.attrs.get("fingerprints", {}))
         fingerprints[stage] = value

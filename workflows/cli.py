@@ -5,7 +5,7 @@
     gtr synth --object can --frames 120 --noise real --out DIR
     gtr eval RUN_DIR SEQ_DIR                    metrics.json of a run against a sequence's GT
     gtr convert kinect SRC DST                  slambook-style Kinect folder -> sequence layout
-    gtr status RUN_DIR                          what the run store holds (for resuming)
+    gtr status RUN_DIR [--settings]             what the run store holds (for resuming), stage fingerprints
     gtr bench --out bench                       the benchmark table (multirun + odometry baseline)
 """
 
@@ -45,6 +45,8 @@ def _parser() -> argparse.ArgumentParser:
     conv.add_argument("dst", type=Path)
     status = sub.add_parser("status", help="show what a run store holds")
     status.add_argument("run_dir", type=Path)
+    status.add_argument("--settings", action="store_true",
+                        help="print every stage's recorded settings / input fingerprint in full (JSON)")
     return parser
 
 
@@ -74,7 +76,31 @@ def _subcommand(argv: list[str]) -> int:
         store = RunStore.open(args.run_dir / "run.zarr" if (args.run_dir / "run.zarr").exists() else args.run_dir,
                               mode="r")
         print(f"{store.path}: {store.status().summary()}")
+        print(status_details(store, full=args.settings))
     return 0
+
+
+def status_details(store, full: bool = False) -> str:
+    """The lines ``gtr status`` prints after the summary: each stage's fingerprint (a short hash of the
+    settings or input files it last ran with — a changed one re-runs that stage and what follows) and what
+    each finished whole-run stage recorded; with ``full`` the fingerprints themselves as JSON."""
+    import hashlib
+
+    lines = ["fingerprints (a change re-runs the stage and everything after it):"]
+    fingerprints = store.fingerprints()
+    for stage, value in fingerprints.items():
+        digest = hashlib.sha1(json.dumps(value, sort_keys=True, default=str).encode()).hexdigest()[:12]
+        what = "input files" if stage == "ingest" else "settings"
+        lines.append(f"  {stage:8s} {digest}  {len(value)} {what}")
+    if not fingerprints:
+        lines.append("  none recorded")
+    info = {k: v for k, v in store.stage_info().items() if v}
+    if info:
+        lines.append("finished stages:")
+        lines += [f"  {stage:12s} " + ", ".join(f"{k}={v}" for k, v in value.items()) for stage, value in info.items()]
+    if full:
+        lines.append(json.dumps(fingerprints, indent=2, sort_keys=True, default=str))
+    return "\n".join(lines)
 
 
 def main() -> None:

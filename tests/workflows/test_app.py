@@ -138,5 +138,10 @@ def test_synth_eval_status_subcommands(tmp_path):
     assert bad.returncode == 2 and "missing folder of predicted poses" in bad.stderr and "Traceback" not in bad.stderr
     store = RunStore.create(tmp_path / "r" / "run.zarr", ["0", "1"], 4, 4, np.eye(3))
     store.write_frame(0, np.zeros((4, 4, 3), np.uint8), np.zeros((4, 4), np.uint16), None)
+    store.set_fingerprint("track", {"mode": "auto", "spin": {"enabled": True}})
+    store.mark_stage_done("spin_graph", {"keyframes_moved": 3})
     status = run_gtr("status", str(tmp_path / "r"), cwd=tmp_path)
     assert "ingest 1/2 frames" in status.stdout
+    assert "track" in status.stdout and "2 settings" in status.stdout and "keyframes_moved=3" in status.stdout
+    full = run_gtr("status", str(tmp_path / "r"), "--settings", cwd=tmp_path)
+    assert '"mode": "auto"' in full.stdout
