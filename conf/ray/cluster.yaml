@@ -2,6 +2,7 @@
 address: auto
 num_cpus: null
 include_dashboard: false
+connect_timeout_s: 10.0   # an explicit address that does not answer in this time is one error line
 remote:
   num_cpus: 1
   max_retries: 2

@@ -1,7 +1,8 @@
-# Embedded single-node Ray, started by gtr itself.
+# A private local Ray started by gtr itself: never joins a cluster a `ray start` left running (RAY_ADDRESS in the environment, or ray=cluster, does).
 address: null
 num_cpus: null          # null = all cores of this machine
 include_dashboard: false
+connect_timeout_s: 10.0   # an explicit address that does not answer in this time is one error line
 # Resources and retries of each remote task (ray.remote(**remote)) and actor (ray.remote(**actor)).
 remote:
   num_cpus: 1
