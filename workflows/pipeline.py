@@ -110,9 +110,12 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
         spin = tracked["spin_graph"]
         timings["spin_graph_s"] = spin["seconds"]
         timings["track_s"] -= timings["spin_graph_s"]
-        log.info("spin graph: %d keyframes corrected (largest %.1f°; %d keyframes with a print strip, %d pairs; "
-                 "%.1f s)", spin["keyframes_moved"], spin["max_correction_deg"], spin["measured"], spin["pairs"],
-                 spin["seconds"])
+        if spin["declined"]:
+            log.info("spin graph: nothing corrected (%s; %.1f s)", spin["declined"], spin["seconds"])
+        else:
+            log.info("spin graph: %d keyframes corrected (largest %.1f°; %d keyframes with a print strip, %d pairs "
+                     "spanning %.0f%% of the turn; %.1f s)", spin["keyframes_moved"], spin["max_correction_deg"],
+                     spin["measured"], spin["pairs"], 100 * spin["coverage"], spin["seconds"])
     if tracked["resumed_at"] is not None:
         log.info("tracking resumed at frame %d", tracked["resumed_at"])
     summary = write_pose_outputs(str(store_path), str(out_dir))

@@ -79,7 +79,8 @@ SPIN_GRAPH_STAGE = "spin_graph"
 def correct_spin_offline(store: RunStore, config: TrackerConfig) -> dict:
     """The spin graph (``spin=on``, :mod:`gtr.pgo.spin`) over the stored keyframes: rewrite every frame
     relative to its corrected keyframe, unmark the reconstruction stages built from the old poses, and mark
-    the stage done; returns ``{"keyframes_moved", "max_correction_deg", "measured", "pairs", "seconds"}``."""
+    the stage done; returns ``{"keyframes_moved", "max_correction_deg", "measured", "pairs", "coverage",
+    "declined", "seconds"}`` (``declined``: why nothing moved, "" when it ran)."""
     start = time.perf_counter()
     results = [store.result(i) for i in range(store.n_frames)]
     views = [spin_view(i, store.rgb(i), store.depth_m(i), results[i].mask, results[i].ob_in_cam,
@@ -90,7 +91,8 @@ def correct_spin_offline(store: RunStore, config: TrackerConfig) -> dict:
         _apply_corrections(store, store.n_frames - 1, found.poses)
         store.forget_stages([s for s in store.status().stages_done if s not in (OFFLINE_PGO_STAGE, SPIN_GRAPH_STAGE)])
     info = {"keyframes_moved": len(found.poses), "max_correction_deg": round(found.max_correction_deg, 2),
-            "measured": found.measured, "pairs": found.pairs, "seconds": round(time.perf_counter() - start, 3)}
+            "measured": found.measured, "pairs": found.pairs, "coverage": round(found.coverage, 2),
+            "declined": found.declined, "seconds": round(time.perf_counter() - start, 3)}
     store.mark_stage_done(SPIN_GRAPH_STAGE, info)
     return info
 

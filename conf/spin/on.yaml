@@ -11,8 +11,6 @@ min_facing: 0.35           # surface facing the camera at least this much (cosin
 erode_px: 3
 recentre: true             # each keyframe's axis offset fitted to its own surface
 trim_deg: 8.0              # the strip's first and last degrees dropped (silhouette, terminator)
-highpass_deg: 0.0          # high-pass along the angle (0 = each height row's mean removed only)
-blur_bins: 0.0             # blur along the height (bins)
 pure_spin_deg: 3.0         # keyframes that differ by a rotation about the axis (off-axis part below this)
 max_off_axis_share: 0.5    # ... and, for the constant-rate prior, off-axis part at most this share of the turn
 background_views: 24       # static shading = median of up to this many of them

@@ -46,8 +46,6 @@ class SpinGraphConfig:
     erode_px: int = 3                 # away from the silhouette
     recentre: bool = True             # each keyframe's axis offset fitted to its own surface
     trim_deg: float = 8.0             # drop the strip's first and last degrees in angle
-    highpass_deg: float = 0.0         # strips high-passed along the angle (Gaussian σ, degrees; 0 = row mean only)
-    blur_bins: float = 0.0            # strips blurred along the height by this σ (bins): an off-axis error shifts it
     max_off_axis_share: float = 0.5   # ... and, for the constant-rate prior, at most this share of the turn
     pure_spin_deg: float = 3.0        # keyframes differing by a rotation about the axis up to this off-axis part
     background_views: int = 24        # static shading: median of up to this many pure-spin partners
@@ -103,6 +101,7 @@ class SpinGraphResult:
     pairs: int                            # pair measurements kept
     agreement: float = 0.0                # share of all measured pairs within 3° of the solution
     coverage: float = 0.0                 # share of the pure-spin keyframe intervals inside a near pair
+    declined: str = ""                    # why nothing moved ("" when it ran)
 
     @property
     def max_correction_deg(self) -> float:
@@ -191,38 +190,40 @@ def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig 
                   ) -> SpinGraphResult:
     """Corrections about the symmetry axis for every keyframe (see the module docstring); an empty result
     when the object is not axis-symmetric or too few keyframes show a print."""
-    empty = SpinGraphResult({}, {}, None, 0, 0)
-    if len(views) < config.min_measured or not config.enabled:
-        return empty
-    if np.mean([v.low_texture for v in views]) < config.min_low_texture:
-        return empty  # the tracker followed points: its spin is measured already
+    if not config.enabled:
+        return SpinGraphResult({}, {}, None, 0, 0, declined="off")
+    if len(views) < config.min_measured:
+        return SpinGraphResult({}, {}, None, 0, 0, declined=f"{len(views)} keyframes")
+    textured = 1.0 - float(np.mean([v.low_texture for v in views]))
+    if 1.0 - textured < config.min_low_texture:  # the tracker followed points: its spin is measured already
+        return SpinGraphResult({}, {}, None, 0, 0, declined=f"textured ({textured:.0%} of the keyframes)")
     axis = symmetry_axis(views, K, config)
     if axis is None:
-        return empty
+        return SpinGraphResult({}, {}, None, 0, 0, declined="not a surface of revolution")
     strips = _strips(views, K, axis, config)
     measured = [i for i, s in enumerate(strips) if s is not None]
     if config.static_template and len(measured) >= config.min_background_views:
         _remove_static_template(strips, measured, views, axis, config)
     if len(measured) < config.min_measured:
-        return SpinGraphResult({}, {}, axis, len(measured), 0)
-    static = {(i, j): -_spin_between(views[i].ob_in_cam, views[j].ob_in_cam, axis[0])
+        return SpinGraphResult({}, {}, axis, len(measured), 0, declined=f"{len(measured)} print strips")
+    static = {(i, j): -_relative_spin(views[i].ob_in_cam, views[j].ob_in_cam, axis[0])[0]
               for a, i in enumerate(measured) for j in measured[a + 1:]}
     pairs = _pair_measurements(strips, measured, static, config)
     if not pairs:
-        return SpinGraphResult({}, {}, axis, len(measured), 0)
+        return SpinGraphResult({}, {}, axis, len(measured), 0, declined="no pair of strips matched")
     pure = [False] + [_turning(views[k - 1].ob_in_cam, views[k].ob_in_cam, axis, config.pure_spin_deg,
                                config.max_off_axis_share) for k in range(1, len(views))]
     frames = [v.index for v in views]
     turned = None
     if config.rate_of == "turn":
-        steps = [_spin_between(a.ob_in_cam, b.ob_in_cam, axis[0]) for a, b in zip(views[:-1], views[1:])]
+        steps = [_relative_spin(a.ob_in_cam, b.ob_in_cam, axis[0])[0] for a, b in zip(views[:-1], views[1:])]
         turned = np.concatenate([[0.0], np.cumsum(steps)])
     # Pairs a few keyframes apart are reliable (their true shift is small); far pairs alias on repeated
     # marks and static appearance. The near chain sets the corrections; a far pair is kept only where it
     # agrees with it within a gate that grows with the distance, and then refines them.
     near = [p for p in pairs if p[1] - p[0] <= config.near_keyframes]
     if not near:
-        return SpinGraphResult({}, {}, axis, len(measured), 0)
+        return SpinGraphResult({}, {}, axis, len(measured), 0, declined="no near pair of strips matched")
     delta = _solve(len(views), near, pure, frames, config, turned=turned)
     far = [p for p in pairs if p[1] - p[0] > config.near_keyframes and
            abs(_wrap(delta[p[1]] - delta[p[0]] - p[2])) <= max(config.far_gate_deg,
@@ -238,7 +239,8 @@ def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig 
     turning = np.array(pure[1:], bool)
     coverage = float(spanned[turning].mean()) if turning.any() else 0.0
     if coverage < config.min_coverage:  # a few pairs would set the rate of the whole turn
-        return SpinGraphResult({}, {}, axis, len(measured), len(pairs), agree, coverage)
+        return SpinGraphResult({}, {}, axis, len(measured), len(pairs), agree, coverage,
+                               declined=f"near pairs span {coverage:.0%} of the turn")
     corrections = {v.index: float(d) for v, d in zip(views, delta)}
     poses = {v.index: v.ob_in_cam @ spin_about(axis, d) for v, d in zip(views, delta) if abs(d) > 1e-6}
     return SpinGraphResult(corrections, poses, axis, len(measured), len(pairs), agree, coverage)
@@ -251,15 +253,19 @@ class _Strip:
     valid: np.ndarray    # [n_h, n_theta] float32 0/1
 
 
+def _relative_spin(pose_a: np.ndarray, pose_b: np.ndarray, direction: np.ndarray) -> tuple[float, float]:
+    """The rotation from ``pose_a`` to ``pose_b`` (object frame, R_a⁻¹ R_b) as (degrees about the object
+    axis ``direction``, signed; degrees off it)."""
+    rotvec = Rotation.from_matrix(pose_a[:3, :3].T @ pose_b[:3, :3]).as_rotvec()
+    about = float(rotvec @ direction)
+    return float(np.degrees(about)), float(np.degrees(np.linalg.norm(rotvec - about * direction)))
+
+
 def _pure_spin(pose_a: np.ndarray, pose_b: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray], tol_deg: float
                ) -> bool:
     """True when ``pose_b`` differs from ``pose_a`` by a rotation about the object axis (off-axis part
     under ``tol_deg``): the camera then sees the same surface geometry at every pixel."""
-    relative = pose_a[:3, :3].T @ pose_b[:3, :3]  # object frame: R_a⁻¹ R_b
-    rotvec = Rotation.from_matrix(relative).as_rotvec()
-    direction = axis_obj[0]
-    off_axis = rotvec - (rotvec @ direction) * direction
-    return float(np.degrees(np.linalg.norm(off_axis))) <= tol_deg
+    return _relative_spin(pose_a, pose_b, axis_obj[0])[1] <= tol_deg
 
 
 def _turning(pose_a: np.ndarray, pose_b: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray], tol_deg: float,
@@ -267,10 +273,8 @@ def _turning(pose_a: np.ndarray, pose_b: np.ndarray, axis_obj: tuple[np.ndarray,
     """A pure spin (:func:`_pure_spin`) whose off-axis part is also at most ``max_share`` of the turn about
     the axis: where a turntable stops and the tilt begins, the first tilt steps are small enough to pass
     ``tol_deg`` but are not a turn."""
-    rotvec = Rotation.from_matrix(pose_a[:3, :3].T @ pose_b[:3, :3]).as_rotvec()
-    about = float(rotvec @ axis_obj[0])
-    off_axis = float(np.linalg.norm(rotvec - about * axis_obj[0]))
-    return np.degrees(off_axis) <= tol_deg and off_axis <= max_share * abs(about)
+    about, off_axis = _relative_spin(pose_a, pose_b, axis_obj[0])
+    return off_axis <= tol_deg and off_axis <= max_share * abs(about)
 
 
 def _strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
@@ -325,18 +329,8 @@ def _strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np
             filled = _roll_all(_roll_any(valid, 3), 3)          # the window without its sampling holes
             valid &= _roll_all(filled, reach)
         mean = np.where(valid, total / np.maximum(count, 1), 0.0)
-        if config.blur_bins > 0:  # normalised convolution: thin marks tolerate a bin of misalignment
-            weight = cv2.GaussianBlur(valid.astype(np.float32), (1, 0), sigmaX=1e-3, sigmaY=config.blur_bins)
-            mean = cv2.GaussianBlur((mean * valid).astype(np.float32), (1, 0), sigmaX=1e-3, sigmaY=config.blur_bins
-                                    ) / np.maximum(weight, 1e-6)
-        if config.highpass_deg > 0:  # only fine structure along the angle: broad peaks of print and static merge
-            sigma = config.highpass_deg / config.bin_deg
-            weight = cv2.GaussianBlur(valid.astype(np.float32), (0, 1), sigmaX=sigma, sigmaY=1e-3)
-            smooth = cv2.GaussianBlur((mean * valid).astype(np.float32), (0, 1), sigmaX=sigma, sigmaY=1e-3)
-            values = np.where(valid, mean - smooth / np.maximum(weight, 1e-6), 0.0)
-        else:
-            row_mean = mean.sum(1, keepdims=True) / np.maximum(valid.sum(1, keepdims=True), 1)
-            values = np.where(valid, mean - row_mean, 0.0)  # a band running round the axis says nothing
+        row_mean = mean.sum(1, keepdims=True) / np.maximum(valid.sum(1, keepdims=True), 1)
+        values = np.where(valid, mean - row_mean, 0.0)  # a band running round the axis says nothing
         strips.append(_Strip(values.astype(np.float32), valid.astype(np.float32)))
     return strips
 
@@ -360,7 +354,7 @@ def _remove_static_template(strips: list[_Strip | None], measured: list[int], vi
     n_t = strips[measured[0]].values.shape[1]
     turned = [0.0]
     for a, b in zip(measured[:-1], measured[1:]):
-        turned.append(turned[-1] + _spin_between(views[a].ob_in_cam, views[b].ob_in_cam, axis_obj[0]))
+        turned.append(turned[-1] + _relative_spin(views[a].ob_in_cam, views[b].ob_in_cam, axis_obj[0])[0])
     shifts = [-int(round(t / config.bin_deg)) for t in turned]   # object angle → camera angle
     values = np.stack([np.roll(strips[k].values, sh, axis=1) for k, sh in zip(measured, shifts)])
     valid = np.stack([np.roll(strips[k].valid, sh, axis=1) for k, sh in zip(measured, shifts)]) > 0
@@ -409,12 +403,6 @@ def _print_image(views: list[SpinView], k: int, K: np.ndarray, axis_obj: tuple[n
 
 
 # ------------------------------------------------------------------------------------------ pairs
-def _spin_between(pose_a: np.ndarray, pose_b: np.ndarray, direction: np.ndarray) -> float:
-    """The rotation from ``pose_a`` to ``pose_b`` about the object axis ``direction``, degrees."""
-    rotvec = Rotation.from_matrix(pose_a[:3, :3].T @ pose_b[:3, :3]).as_rotvec()
-    return float(np.degrees(rotvec @ direction))
-
-
 def _pair_measurements(strips: list[_Strip | None], measured: list[int], static: dict[tuple[int, int], float],
                        config: SpinGraphConfig) -> list[tuple[int, int, float, float]]:
     """(i, j, δ_j − δ_i in degrees, weight) for every pair of strips with a distinct correlation peak.

@@ -67,7 +67,8 @@ def test_a_spin_that_coasted_at_the_wrong_rate_is_corrected(can_views):
 def test_nothing_moves_when_the_tracker_saw_texture_or_the_graph_is_off(can_views):
     views, seq = can_views
     textured = [SpinView(v.index, v.gray, v.depth_m, v.mask, v.ob_in_cam, low_texture=False) for v in views]
-    assert optimise_spin(textured, seq.K, ON).poses == {}
+    declined = optimise_spin(textured, seq.K, ON)
+    assert declined.poses == {} and declined.declined.startswith("textured")
     assert optimise_spin(views, seq.K, SpinGraphConfig(enabled=False)).poses == {}
 
 
@@ -76,4 +77,5 @@ def test_a_box_has_no_symmetry_axis(tmp_path_factory):
                      trajectory=TurntableTrajectory(turn_fraction=1.0))
     views, seq = _views(tmp_path_factory, "box", spec)
     assert symmetry_axis(views, seq.K, ON) is None
-    assert optimise_spin(views, seq.K, ON).poses == {}
+    result = optimise_spin(views, seq.K, ON)
+    assert result.poses == {} and result.declined == "not a surface of revolution"
