@@ -32,12 +32,30 @@ def largest_component(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     return mesh.submesh([np.flatnonzero(keep)], append=True)
 
 
+def canonical_order(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """The same mesh with vertices sorted by (x, y, z) and faces sorted, each face starting at its smallest
+    vertex index (orientation kept): TSDF block hashing and marching cubes run in parallel and emit the
+    same surface in a different order from run to run, so identical runs write identical files."""
+    if len(mesh.faces) == 0:
+        return mesh
+    vertices = np.asarray(mesh.vertices)
+    order = np.lexsort((vertices[:, 2], vertices[:, 1], vertices[:, 0]))
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    faces = rank[np.asarray(mesh.faces)]
+    first = faces.argmin(axis=1)
+    faces = np.stack([np.roll(face, -k) for face, k in zip(faces, first)]) if len(faces) else faces
+    faces = faces[np.lexsort((faces[:, 2], faces[:, 1], faces[:, 0]))]
+    colours = mesh.visual.vertex_colors[order] if mesh.visual.kind == "vertex" else None
+    return trimesh.Trimesh(vertices[order], faces, vertex_colors=colours, process=False)
+
+
 def fuse_tsdf(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], K: np.ndarray,
               config: TsdfConfig = TsdfConfig()) -> trimesh.Trimesh:
     """Fuse ``(rgb uint8 [H,W,3], depth metres [H,W], mask bool [H,W], ob_in_cam 4x4)`` frames.
 
     Returns the largest connected component of the marching-cubes mesh, vertex colours in [0, 255],
-    in the object frame (metres).
+    in the object frame (metres), in :func:`canonical_order`.
     """
     device = o3c.Device("CPU:0")
     grid = o3d.t.geometry.VoxelBlockGrid(
@@ -62,4 +80,4 @@ def fuse_tsdf(frames: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
         return trimesh.Trimesh()
     colours = np.clip(np.asarray(extracted.vertex_colors) * 255.0, 0, 255).astype(np.uint8)
     mesh = trimesh.Trimesh(vertices, np.asarray(extracted.triangles), vertex_colors=colours, process=False)
-    return largest_component(mesh)
+    return canonical_order(largest_component(mesh))
