@@ -21,7 +21,6 @@ spin_print_min_gain: 0.05
 spin_scan_gap_deg: 16.0         # print images: against the latest keyframe turned this far back
 spin_scan_lookback: 20
 verify_geometry: true           # lost / re-localised poses checked against ICP from the prediction
-verify_icp_rejected: false      # ... and frames whose ICP correction was rejected
 verify_fitness_margin: 0.05
 verify_rmse_ratio: 0.8
 photometric_blur_px: [3.0, 1.0]

@@ -92,7 +92,6 @@ class TrackerConfig:
     spin_scan_gap_deg: float = 16.0         # ... print images: against the latest keyframe turned this far
     spin_scan_lookback: int = 20            # ... among this many recent keyframes (else the last one)
     verify_geometry: bool = True            # lost / re-localised poses must fit the model as well as ICP does
-    verify_icp_rejected: bool = False       # ... and frames whose ICP correction was rejected (a registration jump)
     verify_fitness_margin: float = 0.05     # ... ICP from the prediction wins by this much more fitness
     verify_rmse_ratio: float = 0.8          # ... or, at equal fitness, by this ratio of inlier RMSE
     geometric_sigma_m: float = 0.001        # point-to-plane noise of the refinement
@@ -261,8 +260,7 @@ class OnlineTracker:
             mark = time.perf_counter()
             pose = self._refine(frame, pose)
             frame.timings["refine"] = (time.perf_counter() - mark) * 1000
-        checked = FLAG_LOST | FLAG_RELOCALISED | (FLAG_ICP_REJECTED if self.config.verify_icp_rejected else 0)
-        if self.config.verify_geometry and frame.flags & checked:
+        if self.config.verify_geometry and frame.flags & (FLAG_LOST | FLAG_RELOCALISED):
             pose = self._verify_geometry(frame, pose, predicted)
         if is_keyframe:
             complexity = self._frame_complexity(frame)
