@@ -88,8 +88,7 @@ def correct_spin_offline(store: RunStore, config: TrackerConfig) -> dict:
              for i in range(store.n_frames) if results[i].keyframe]
     found = optimise_spin(views, store.K, config.spin)
     if found.poses:
-        _apply_corrections(store, store.n_frames - 1, found.poses)
-        store.forget_stages([s for s in store.status().stages_done if s not in (OFFLINE_PGO_STAGE, SPIN_GRAPH_STAGE)])
+        _move_keyframes(store, found.poses, keep=(OFFLINE_PGO_STAGE, SPIN_GRAPH_STAGE))
     info = {"keyframes_moved": len(found.poses), "max_correction_deg": round(found.max_correction_deg, 2),
             "measured": found.measured, "pairs": found.pairs, "coverage": round(found.coverage, 2),
             "declined": found.declined, "seconds": round(time.perf_counter() - start, 3)}
@@ -109,14 +108,19 @@ def close_loops_offline(store: RunStore, config: TrackerConfig) -> dict:
                  for i in range(store.n_frames) if results[i].keyframe]
     replay = OnlineTracker(store.K, config)
     corrected = replay.close_loops_offline(keyframes)
-    if corrected:
-        _apply_corrections(store, store.n_frames - 1, corrected)
-        # Everything built from the poses (the reconstruction stages) is stale now.
-        store.forget_stages([s for s in store.status().stages_done if s != OFFLINE_PGO_STAGE])
+    if corrected:  # the spin graph, if it ran, is redone on the closed loop
+        _move_keyframes(store, corrected, keep=(OFFLINE_PGO_STAGE,))
     info = {"closures": replay.loop.closures, "keyframes_moved": len(corrected),
             "seconds": round(time.perf_counter() - start, 3)}
     store.mark_stage_done(OFFLINE_PGO_STAGE, info)
     return info
+
+
+def _move_keyframes(store: RunStore, corrected: dict[int, np.ndarray], keep: tuple[str, ...]) -> None:
+    """An offline pass moved keyframes: re-express every frame on its corrected keyframe, and unmark the
+    whole-run stages built from the old poses (all but ``keep``)."""
+    _apply_corrections(store, store.n_frames - 1, corrected)
+    store.forget_stages([s for s in store.status().stages_done if s not in keep])
 
 
 def _apply_corrections(store: RunStore, upto: int, corrected: dict[int, np.ndarray]) -> None:

@@ -153,6 +153,13 @@ def _radius_residual(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bi
     return r - median[bins]
 
 
+def _perpendicular_basis(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors e1, e2 with (e1, e2, direction) right-handed and orthonormal."""
+    e1 = np.cross(direction, [1.0, 0.0, 0.0] if abs(direction[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(direction, e1)
+
+
 def _refine_axis(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: float, tilt: bool = True
                  ) -> tuple[np.ndarray, np.ndarray]:
     """The axis that makes the model's radius a function of the height alone: robust least squares over
@@ -161,9 +168,7 @@ def _refine_axis(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m:
     from scipy.optimize import least_squares
 
     direction, point = axis
-    e1 = np.cross(direction, [1.0, 0.0, 0.0] if abs(direction[0]) < 0.9 else [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(direction, e1)
+    e1, e2 = _perpendicular_basis(direction)
 
     def axis_of(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if not tilt:
@@ -280,9 +285,7 @@ def _turning(pose_a: np.ndarray, pose_b: np.ndarray, axis_obj: tuple[np.ndarray,
 def _strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
             config: SpinGraphConfig) -> list[_Strip | None]:
     direction, point = axis_obj
-    e1 = np.cross(direction, [1.0, 0.0, 0.0] if abs(direction[0]) < 0.9 else [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(direction, e1)
+    e1, e2 = _perpendicular_basis(direction)
     heights = []
     for view in views:  # the height range of the object along the axis
         cam = _masked_points(view, K, 0)[0]

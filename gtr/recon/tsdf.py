@@ -43,8 +43,8 @@ def canonical_order(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
     faces = rank[np.asarray(mesh.faces)]
-    first = faces.argmin(axis=1)
-    faces = np.stack([np.roll(face, -k) for face, k in zip(faces, first)]) if len(faces) else faces
+    start = faces.argmin(axis=1)[:, None]   # each face from its smallest index, the cyclic order kept
+    faces = np.take_along_axis(faces, (start + np.arange(3)) % 3, axis=1)
     faces = faces[np.lexsort((faces[:, 2], faces[:, 1], faces[:, 0]))]
     colours = mesh.visual.vertex_colors[order] if mesh.visual.kind == "vertex" else None
     return trimesh.Trimesh(vertices[order], faces, vertex_colors=colours, process=False)

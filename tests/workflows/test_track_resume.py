@@ -78,15 +78,21 @@ def test_resume_inside_a_lost_streak_coasts_on_the_same_velocity(tmp_path):
     np.testing.assert_allclose(poses, RunStore.open(reference).poses(), atol=1e-6)
 
 
-def test_offline_loop_closure_rewrites_the_poses_once_and_forgets_the_stale_mesh(tmp_path):
-    spec = SynthSpec(object="box", frames=32, width=320, height=240,
-                     trajectory=TurntableTrajectory(turn_deg=360.0, tilt_deg=0.0))
+def _tracked_with_a_mesh(tmp_path, spec: SynthSpec):
+    """``spec`` generated, ingested and tracked with the defaults, and a mesh marked built from those poses;
+    returns (store path, the tracked poses)."""
     seq_dir = generate_sequence(spec, tmp_path / "seq", progress=False)
     store_path = tmp_path / "run.zarr"
     ingest_sequence(str(seq_dir), str(store_path), progress=False)
     TrackingActor(str(store_path), dataclasses.asdict(TrackerConfig())).run(progress=False)
-    chain = RunStore.open(store_path).poses()
-    RunStore.open(store_path).mark_stage_done("recon", {"vertices": 1})    # a mesh built from those poses
+    RunStore.open(store_path).mark_stage_done("recon", {"vertices": 1})
+    return store_path, RunStore.open(store_path).poses()
+
+
+def test_offline_loop_closure_rewrites_the_poses_once_and_forgets_the_stale_mesh(tmp_path):
+    spec = SynthSpec(object="box", frames=32, width=320, height=240,
+                     trajectory=TurntableTrajectory(turn_deg=360.0, tilt_deg=0.0))
+    store_path, chain = _tracked_with_a_mesh(tmp_path, spec)
 
     offline = dataclasses.asdict(TrackerConfig(pgo=PGOConfig(offline=True)))
     summary = TrackingActor(str(store_path), offline).run(progress=False)
@@ -110,12 +116,7 @@ def test_the_spin_graph_rewrites_the_poses_once_and_forgets_the_stale_mesh(tmp_p
     # A randomised can (dev seed 1000) turning 6° per frame: the online tracker loses most of the turn.
     spec = SynthSpec(object="can", frames=60, seed=1000, variety="random",
                      trajectory=TurntableTrajectory(turn_fraction=1.0))
-    seq_dir = generate_sequence(spec, tmp_path / "seq", progress=False)
-    store_path = tmp_path / "run.zarr"
-    ingest_sequence(str(seq_dir), str(store_path), progress=False)
-    TrackingActor(str(store_path), dataclasses.asdict(TrackerConfig())).run(progress=False)
-    tracked = RunStore.open(store_path).poses()
-    RunStore.open(store_path).mark_stage_done("recon", {"vertices": 1})    # a mesh built from those poses
+    store_path, tracked = _tracked_with_a_mesh(tmp_path, spec)
 
     spin = dataclasses.asdict(TrackerConfig(spin=SpinGraphConfig(enabled=True)))
     summary = TrackingActor(str(store_path), spin).run(progress=False)
