@@ -17,12 +17,13 @@ FLAG_GS_REJECTED = 128      # 3DGS render-and-compare ran but its correction was
 FLAG_GEOMETRY_OVERRULED = 256  # a lost / re-localised pose fitted the model worse than ICP from the prediction
 FLAG_COAST_STOPPED = 512    # lost, and the visible motion changed in the streak: the blind rotation no longer coasts
 FLAG_ABSENT = 1024          # the object is not in view (too few masked depth pixels): the pose is held
+FLAG_OCCLUDED = 2048        # an occluder hides more than ``max_hidden_share`` of the object: no keyframe
 
 FLAG_NAMES = {FLAG_LOW_TEXTURE: "low_texture", FLAG_MASK_PROPAGATED: "mask_propagated",
               FLAG_RELOCALISED: "relocalised", FLAG_LOST: "lost", FLAG_ICP_REJECTED: "icp_rejected",
               FLAG_DENSE: "dense", FLAG_GS_REFINED: "gs_refined", FLAG_GS_REJECTED: "gs_rejected",
               FLAG_GEOMETRY_OVERRULED: "geometry_overruled", FLAG_COAST_STOPPED: "coast_stopped",
-              FLAG_ABSENT: "absent"}
+              FLAG_ABSENT: "absent", FLAG_OCCLUDED: "occluded"}
 
 
 def flag_names(flags: int) -> list[str]:
@@ -41,6 +42,8 @@ class FrameResult:
     flags: int = 0
     timings_ms: dict[str, float] = field(default_factory=dict)
     mask: np.ndarray | None = None
+    # [H, W] bool: pixels of an occluder in front of the object (given, or found from the model's depth).
+    occluder: np.ndarray | None = None
     # How far the pose can be trusted, in [0, 1]: the share of the frame's masked points within 4 mm of the
     # fused model at the pose, times 0.6 for a re-localised and 0.3 for a lost (predicted) frame.
     confidence: float = float("nan")

@@ -10,6 +10,7 @@ produced and a killed run loses at most the frame in flight):
       frames/depth            [N, H, W] uint16 millimetres
       frames/mask             [N, H, W] uint8 (0/1)
       frames/has_mask         [N] bool    (False: the frame came without a mask)
+      frames/occluder         [N, H, W] uint8 (0/1): given occluder masks (``masks_occluder/``; created on first use)
       gt/ob_in_cam            [N, 4, 4] float64 (optional)
       results/ob_in_cam       [N, 4, 4] float64 (NaN until written)
       results/keyframe        [N] bool
@@ -17,6 +18,7 @@ produced and a killed run loses at most the frame in flight):
       results/flags           [N] int32 bit field (gtr.results.FLAG_*)
       results/confidence      [N] float32 in [0, 1] (FrameResult.confidence; created on first use)
       results/mask            [N, H, W] uint8: the mask the tracker used (given or propagated)
+      results/occluder        [N, H, W] uint8: the occluder in front of the object (created on first use)
       results/timings_ms/<stage>  [N] float32, created on first use
       progress/<stage>        [N] bool: the resume markers, written last for each frame
 
@@ -217,15 +219,33 @@ class RunStore:
         return np.asarray(self.group["gt/ob_in_cam"][...]) if "gt" in self.group else None
 
     # ------------------------------------------------------------------------------ frames
-    def write_frame(self, index: int, rgb: np.ndarray, depth_mm: np.ndarray, mask: np.ndarray | None) -> None:
-        """Store one input frame, then set its ``ingest`` marker."""
+    def write_frame(self, index: int, rgb: np.ndarray, depth_mm: np.ndarray, mask: np.ndarray | None,
+                    occluder: np.ndarray | None = None) -> None:
+        """Store one input frame (and its occluder mask, if given), then set its ``ingest`` marker."""
         frames = self.group["frames"]
         frames["rgb"][index] = rgb
         frames["depth"][index] = depth_mm
         if mask is not None:
             frames["mask"][index] = mask.astype(np.uint8)
         frames["has_mask"][index] = mask is not None
+        if occluder is not None:
+            self._per_frame_mask(frames, "occluder")[index] = occluder.astype(np.uint8)
         self.mark_frame_done("ingest", index)
+
+    def _per_frame_mask(self, group, name: str):
+        """``group/name`` [N, H, W] uint8, created (all zero) on first use."""
+        if name not in group:
+            group.create_array(name, shape=(self.n_frames, self.height, self.width), chunks=(1, self.height, self.width),
+                               dtype="uint8", compressors=_FAST, fill_value=0)
+        return group[name]
+
+    def occluder(self, index: int) -> np.ndarray | None:
+        """[H, W] bool given occluder mask, or None where the input had none."""
+        frames = self.group["frames"]
+        if "occluder" not in frames:
+            return None
+        occluder = np.asarray(frames["occluder"][index]).astype(bool)
+        return occluder if occluder.any() else None
 
     def rgb(self, index: int) -> np.ndarray:
         """[H, W, 3] uint8 RGB."""
@@ -255,6 +275,8 @@ class RunStore:
         results["confidence"][index] = result.confidence
         if result.mask is not None:
             results["mask"][index] = result.mask.astype(np.uint8)
+        if result.occluder is not None and (result.occluder.any() or "occluder" in results):
+            self._per_frame_mask(results, "occluder")[index] = result.occluder.astype(np.uint8)
         timings = results["timings_ms"]
         for stage, value in result.timings_ms.items():
             if stage not in timings:
@@ -277,6 +299,7 @@ class RunStore:
             confidence=float(results["confidence"][index]) if "confidence" in results else float("nan"),
             timings_ms={name: float(timings[name][index]) for name, _ in timings.arrays()},
             mask=np.asarray(results["mask"][index]).astype(bool),
+            occluder=np.asarray(results["occluder"][index]).astype(bool) if "occluder" in results else None,
         )
 
     def poses(self) -> np.ndarray:

@@ -48,6 +48,7 @@ ODOMETRY = "open3d RGB-D odometry"
 ICP = "open3d point-to-plane ICP"
 BASELINES = (ODOMETRY, ICP)
 BASELINE_TSDF_STRIDE = 4
+FIRST_MASK = "[first mask]"  # method label suffix of the first-mask-only runs
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-seeds", type=int, default=None, help="use only the first N seeds of each split")
     p.add_argument("--turn-deg", type=float, default=360.0, help="turntable yaw (short runs turn less)")
     p.add_argument("--tilt-deg", type=float, default=110.0, help="the final tilt")
+    p.add_argument("--masks", default="per_frame",
+                   help="per_frame, first or per_frame,first: gtr given every frame's mask, or frame 0's only "
+                        "(the rest propagated by the tracker; the baselines always get every mask)")
     p.add_argument("--variant", action="append", default=[],
                    help="one more gtr config to run beside the defaults: space-separated overrides (repeatable)")
 
@@ -100,13 +104,15 @@ def sweep_configs(sweeps: list[str]) -> list[tuple[str, list[str]]]:
     return [(" ".join(combo), list(combo)) for combo in itertools.product(*axes)]
 
 
-def track_sequence(seq: Sequence, config: TrackerConfig) -> dict:
-    """Run the online tracker over ``seq``; poses [N, 4, 4], flags, keyframes, masks used, frames/s."""
+def track_sequence(seq: Sequence, config: TrackerConfig, first_mask_only: bool = False) -> dict:
+    """Run the online tracker over ``seq``; poses [N, 4, 4], flags, keyframes, masks used, frames/s.
+    ``first_mask_only``: the tracker gets frame 0's mask only and propagates the others."""
     tracker = OnlineTracker(seq.K, config)
     poses, flags, keyframes, masks, confidence = [], [], [], [], []
     start = time.perf_counter()
     for i in range(len(seq)):
-        result = tracker.step(seq.rgb(i), seq.depth_m(i), seq.mask(i), index=i)
+        given = seq.mask(i) if i == 0 or not first_mask_only else None
+        result = tracker.step(seq.rgb(i), seq.depth_m(i), given, index=i)
         poses.append(result.ob_in_cam)
         flags.append(result.flags)
         masks.append(result.mask)
@@ -156,8 +162,10 @@ def evaluate_case(seq: Sequence, poses: np.ndarray, frames: list[int], masks=Non
     return row
 
 
-def run_case(case: Case, args, configs: list[tuple[str, list[str]]], baselines: bool) -> list[dict]:
-    """Generate (once) and evaluate one sequence: gtr per config and the two baselines (cached)."""
+def run_case(case: Case, args, configs: list[tuple[str, list[str]]], baselines: bool,
+             mask_modes: tuple[str, ...] = ("per_frame",)) -> list[dict]:
+    """Generate (once) and evaluate one sequence: gtr per config (and mask mode) and the two baselines
+    (cached). A first-mask-only run also gets the IoU of each propagated mask with the true one."""
     data = args.out / "data" / case.folder_name
     if not (data / "synth.json").is_file():
         generate_sequence(SynthSpec(object=case.name, frames=args.frames, noise=case.noise, seed=case.seed,
@@ -168,10 +176,13 @@ def run_case(case: Case, args, configs: list[tuple[str, list[str]]], baselines: 
     seq = None
     info = json.loads((data / "synth.json").read_text())
     rows = []
-    methods = [(f"{GTR} {label}" if label != "defaults" else GTR, overrides) for label, overrides in configs]
+    methods = [(f"{GTR} {label}" if label != "defaults" else GTR, overrides, False) for label, overrides in configs]
+    if "first" in mask_modes:
+        first = [(f"{name} {FIRST_MASK}", overrides, True) for name, overrides, _ in methods]
+        methods = (methods if "per_frame" in mask_modes else []) + first
     if baselines:
-        methods += [(b, None) for b in BASELINES]
-    for method, overrides in methods:
+        methods += [(b, None, False) for b in BASELINES]
+    for method, overrides, first_mask_only in methods:
         cache = args.out / "cases" / f"{case.folder_name}__{method.replace(' ', '_').replace('=', '-')}.json"
         if cache.is_file():
             rows.append(json.loads(cache.read_text()))
@@ -185,11 +196,12 @@ def run_case(case: Case, args, configs: list[tuple[str, list[str]]], baselines: 
             row = evaluate_case(seq, poses, list(range(0, len(seq), BASELINE_TSDF_STRIDE)))
             extra = {}
         else:
-            tracked = track_sequence(seq, composed_config(overrides))
+            tracked = track_sequence(seq, composed_config(overrides), first_mask_only)
             fps = tracked["fps"]
             row = evaluate_case(seq, tracked["poses"], tracked["keyframes"], tracked["masks"])
             flags = tracked["flags"]
-            extra = {"lost": int(np.count_nonzero(flags & FLAG_LOST)),
+            extra = {"mask_IoU": mask_ious(seq, tracked["masks"])} if first_mask_only else {}
+            extra |= {"lost": int(np.count_nonzero(flags & FLAG_LOST)),
                      "relocalised": int(np.count_nonzero(flags & FLAG_RELOCALISED)),
                      "keyframes": len(tracked["keyframes"]),
                      "confidence_median": float(np.median(tracked["confidence"]))}
@@ -200,6 +212,17 @@ def run_case(case: Case, args, configs: list[tuple[str, list[str]]], baselines: 
         cache.write_text(json.dumps(row, default=float))
         rows.append(row)
     return rows
+
+
+def mask_ious(seq: Sequence, masks: list[np.ndarray]) -> list[float]:
+    """IoU of the tracker's mask of each frame after the first with the sequence's (true, visible) mask;
+    NaN where both are empty."""
+    ious = []
+    for i in range(1, len(seq)):
+        truth, used = seq.mask(i), masks[i]
+        union = np.count_nonzero(truth | used) if truth is not None and used is not None else 0
+        ious.append(round(np.count_nonzero(truth & used) / union, 4) if union else float("nan"))
+    return ious
 
 
 def _stats(values: list[float]) -> tuple[float, float, float]:
@@ -215,7 +238,8 @@ def split_table(rows: list[dict], split: str, objects: list[str], noises: list[s
     """Markdown per (noise, occluder, class): per-method median / p90 / worst R, median T and CD; the count
     of sequences where a gtr method is > 1° above the better baseline."""
     lines = [f"| split | noise | occluder | class | method | n | R° median | R° p90 | R° worst | T mm median | "
-             "CD mm median | > best baseline + 1° |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "CD mm median | F median | mask IoU median | > best baseline + 1° |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     methods = list(dict.fromkeys(r["method"] for r in rows))
     for noise, occluder, name in itertools.product(noises, occluders, objects):
         chosen = [r for r in rows if r["noise"] == noise and r["occluder"] == occluder and r["object"] == name]
@@ -231,13 +255,17 @@ def split_table(rows: list[dict], split: str, objects: list[str], noises: list[s
             t_median = float(np.median([r["T_err_mm"] for r in mine]))
             cds = [r["CD_mm"] for r in mine if r.get("CD_mm") is not None]
             cd = float(np.median(cds)) if cds else None
+            fs = [r["F_score"] for r in mine if r.get("F_score") is not None]
+            f_median = float(np.median(fs)) if fs else None
+            ious = [np.nanmedian(r["mask_IoU"]) for r in mine if r.get("mask_IoU")]
+            iou = float(np.median(ious)) if ious else None
             if method in BASELINES:
                 over = ""
             else:
                 worse = [r["sequence"] for r in mine if r["sequence"] in best and r["R_err_deg"] > best[r["sequence"]] + 1.0]
                 over = f"{len(worse)} of {len(mine)}"
             lines.append(f"| {split} | {noise} | {occluder} | {name} | {method} | {len(mine)} | {median:.2f} | "
-                         f"{p90:.2f} | {worst:.2f} | {t_median:.2f} | {_fmt(cd)} | {over} |")
+                         f"{p90:.2f} | {worst:.2f} | {t_median:.2f} | {_fmt(cd)} | {_fmt(f_median)} | {_fmt(iou)} | {over} |")
     return "\n".join(lines)
 
 
@@ -308,12 +336,15 @@ def main(args) -> int:
             raise SystemExit(f"gtr bench: error: --split must be dev, heldout or both. Got {split!r}")
     objects, noises, occluders = args.objects.split(","), args.noise.split(","), args.occluder.split(",")
     configs = sweep_configs(args.sweep) + [(v, v.split()) for v in args.variant]
+    mask_modes = tuple(args.masks.split(","))
+    if not set(mask_modes) <= {"per_frame", "first"}:
+        raise SystemExit(f"gtr bench: error: --masks must be per_frame, first or both. Got {args.masks!r}")
     rows_by_split: dict[str, list[dict]] = {}
     for split in splits:
         seeds = SPLITS[split][: args.max_seeds] if args.max_seeds else SPLITS[split]
         rows = []
         for case in (Case(n, z, o, s) for z in noises for o in occluders for n in objects for s in seeds):
-            rows += run_case(case, args, configs, baselines=not args.no_baseline)
+            rows += run_case(case, args, configs, baselines=not args.no_baseline, mask_modes=mask_modes)
             last = [r for r in rows if r["sequence"] == case.folder_name]
             print(f"{split} {case.folder_name}: " + ", ".join(f"{r['method']} {r['R_err_deg']:.2f}°" for r in last),
                   flush=True)

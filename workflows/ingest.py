@@ -15,7 +15,8 @@ log = logging.getLogger("gtr")
 
 def input_fingerprint(seq: Sequence) -> dict:
     """{file path relative to the sequence: [size bytes, mtime ns]} of every input file ingest reads."""
-    paths = [seq.root / "cam_K.txt", *seq.rgb_paths, *seq.depth_paths, *(p for p in seq.mask_paths if p)]
+    paths = [seq.root / "cam_K.txt", *seq.rgb_paths, *seq.depth_paths, *(p for p in seq.mask_paths if p),
+             *(p for p in seq.occluder_paths if p)]
     return {str(p.relative_to(seq.root)): [p.stat().st_size, p.stat().st_mtime_ns] for p in paths}
 
 
@@ -40,5 +41,5 @@ def ingest_sequence(sequence: str, store_path: str, progress: bool = True) -> di
     done = store.frames_done("ingest")
     todo = [i for i in range(len(seq)) if not done[i]]
     for index in tqdm(todo, desc="ingest", disable=not progress, leave=False):
-        store.write_frame(index, seq.rgb(index), seq.depth_mm(index), seq.mask(index))
+        store.write_frame(index, seq.rgb(index), seq.depth_mm(index), seq.mask(index), seq.occluder(index))
     return {"written": len(todo), "status": store.status().summary()}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from gtr.metrics.report import write_pose_folder
@@ -27,9 +28,25 @@ def write_pose_outputs(store_path: str, out_dir: str) -> dict:
         for name in flag_names(int(value)):
             counts[name] = counts.get(name, 0) + 1
     write_frame_table(out / "frames.csv", store)
+    write_mask_folders(out, store)
     timings = store.group["results/timings_ms"]
     per_stage = {name: float(np.nanmedian(timings[name][...])) for name, _ in timings.arrays()}
     return {"keyframes": int(len(keyframes)), "flags": counts, "median_ms": per_stage}
+
+
+def write_mask_folders(out: Path, store: RunStore) -> None:
+    """``masks_used/<id>.png`` (the object mask tracking used, given or propagated; 255 = object) for
+    every frame, and ``masks_occluder/<id>.png`` (255 = in front of the object) when an occluder was seen."""
+    results = store.group["results"]
+    folders = [("masks_used", results["mask"])]
+    if "occluder" in results:
+        folders.append(("masks_occluder", results["occluder"]))
+    for name, array in folders:
+        folder = out / name
+        folder.mkdir(parents=True, exist_ok=True)
+        for i, frame_id in enumerate(store.frame_ids):
+            cv2.imwrite(str(folder / f"{frame_id}.png"), np.asarray(array[i], np.uint8) * 255,
+                        [cv2.IMWRITE_PNG_COMPRESSION, 1])
 
 
 def write_frame_table(path: Path, store: RunStore) -> None:

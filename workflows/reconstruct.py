@@ -120,6 +120,20 @@ def reconstruct(store_path: Path, out_dir: Path, recon: dict, ray_cfg, progress:
     return seconds
 
 
+def _mask_frames(store: RunStore, count: int = 6) -> list[int]:
+    """Frames for the report's mask row: the ``count`` with the most occluder pixels when an occluder
+    was seen (in frame order), else ``count`` evenly spaced ones."""
+    import numpy as np
+
+    n = store.n_frames
+    results = store.group["results"]
+    if "occluder" in results:
+        area = np.array([int(np.count_nonzero(results["occluder"][i])) for i in range(n)])
+        if area.max() > 0:
+            return sorted(np.argsort(-area, kind="stable")[:count].tolist())
+    return sorted(set(np.linspace(0, n - 1, min(count, n)).round().astype(int).tolist()))
+
+
 def write_report(store_path: str, out_dir: str, gt_poses: list | None) -> dict:
     """``report.png`` (3DGS and mesh from six orthogonal views) and ``trajectory.png`` in the run folder.
 
@@ -131,8 +145,8 @@ def write_report(store_path: str, out_dir: str, gt_poses: list | None) -> dict:
 
     from gtr.metrics.pose import align_first_frame
     from gtr.splat.gaussians import Gaussians, init_from_rgbd
-    from gtr.viz.report import (render_gaussian_views, render_mesh_views, six_view_sheet, trajectory_plot,
-                                write_png)
+    from gtr.viz.report import (mask_overlay, mask_row, render_gaussian_views, render_mesh_views, six_view_sheet,
+                                trajectory_plot, write_png)
 
     out = Path(out_dir)
     store = RunStore.open(store_path, mode="r")
@@ -149,7 +163,12 @@ def write_report(store_path: str, out_dir: str, gt_poses: list | None) -> dict:
     rows = {label: render_gaussian_views(gaussians, centre, radius)}
     if len(mesh.faces):
         rows["mesh"] = render_mesh_views(mesh, centre, radius)
-    write_png(out / "report.png", six_view_sheet(rows))
+    sheet = six_view_sheet(rows)
+    tiles = [(f"frame {store.frame_ids[i]}", mask_overlay(store.rgb(i), r.mask, r.occluder))
+             for i in _mask_frames(store) if (r := store.result(i)) is not None and r.mask is not None]
+    if tiles:  # the masks tracking used (green) and what stood in front of the object (red)
+        sheet = np.concatenate([sheet, mask_row(tiles)], axis=0)
+    write_png(out / "report.png", sheet)
     poses = store.poses()
     gt = np.asarray(gt_poses) if gt_poses is not None else None
     estimated = align_first_frame(poses, gt) if gt is not None else poses

@@ -56,7 +56,8 @@ class TrackingActor:
             if start > 0:
                 restore_from_store(tracker, store, start)
             for index in tqdm(range(start, store.n_frames), desc="track", disable=not progress, leave=False):
-                result = tracker.step(store.rgb(index), store.depth_m(index), store.mask(index), index=index)
+                result = tracker.step(store.rgb(index), store.depth_m(index), store.mask(index), index=index,
+                                      occluder=store.occluder(index))
                 store.write_result(index, result)
                 if result.corrected_keyframes:  # a loop closed: re-express every earlier frame
                     _apply_corrections(store, index, result.corrected_keyframes)
@@ -148,7 +149,8 @@ def restore_from_store(tracker: OnlineTracker, store: RunStore, start: int) -> N
                     [results[i].ob_in_cam for i in range(first, last + 1)], lost_streak=streak,
                     coast_stopped=bool(results[last].flags & FLAG_COAST_STOPPED))
     for index in range(last + 1, start):  # replay the frames since the last keyframe
-        replayed = tracker.step(store.rgb(index), store.depth_m(index), store.mask(index), index=index)
+        replayed = tracker.step(store.rgb(index), store.depth_m(index), store.mask(index), index=index,
+                                occluder=store.occluder(index))
         drift = np.abs(replayed.ob_in_cam - results[index].ob_in_cam).max()
         if drift > 1e-6:
             log.warning("resume: frame %d replays %.2e away from its stored pose", index, drift)

@@ -27,3 +27,15 @@ relocalise_candidates: 4
 velocity_window: 5
 min_keyframe_pixels: 200
 relocalise_max_deviation_deg: 15.0
+max_hidden_share: 0.5           # an occluder hides more of the expected silhouette: no keyframe (flag occluded)
+propagation:                    # masks of frames without one (gtr.tracking.occlusion.PropagationConfig)
+  grow_px: 12                   # band around the model silhouette the object may move / grow into
+  surface_tol_m: 0.02           # object: depth within this of the model surface
+  occluder_margin_m: 0.015      # occluder: depth this much in front of the nearest model surface
+  occluder_min_px: 30
+  plane_tol_m: 0.005            # support plane (fitted around the first mask): never object
+  plane_min_share: 0.2
+  plane_ring_px: 30
+  support_gap_m: 0.03
+  edge_step_m: 0.01             # the occluder region does not grow across depth steps above this
+  keep_component_share: 0.05    # object pieces this share of the largest are kept (a finger splits it)

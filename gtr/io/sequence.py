@@ -3,6 +3,7 @@
     seq/rgb/<id>.png|jpg        8-bit RGB
     seq/depth/<id>.png          uint16 millimetres, 0 = invalid
     seq/masks/<id>.png          uint8, >0 = object (frame 0 required)
+    seq/masks_occluder/<id>.png optional uint8, >0 = an occluder in front of the object (a hand, a gripper)
     seq/cam_K.txt               3x3 intrinsics
     seq/annotated_poses/<id>.txt  optional GT ob_in_cam 4x4
     seq/gt_mesh.ply             optional GT mesh (GT object frame; .obj, .stl, .off, .glb too, textured or not)
@@ -45,6 +46,7 @@ class Sequence:
     gt_pose_paths: list[Path | None]
     gt_mesh_path: Path | None
     warnings: list[Problem] = field(default_factory=list)
+    occluder_paths: list[Path | None] = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.frame_ids)
@@ -65,12 +67,12 @@ class Sequence:
     def mask(self, index: int) -> np.ndarray | None:
         """[H, W] bool object mask, or None where the frame has no mask file."""
         path = self.mask_paths[index]
-        if path is None:
-            return None
-        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if image.ndim == 3:
-            image = image.max(axis=2)
-        return image > 0
+        return _read_mask(path) if path is not None else None
+
+    def occluder(self, index: int) -> np.ndarray | None:
+        """[H, W] bool occluder mask (``masks_occluder/``), or None where the frame has none."""
+        path = self.occluder_paths[index] if index < len(self.occluder_paths) else None
+        return _read_mask(path) if path is not None else None
 
     @property
     def has_gt_poses(self) -> bool:
@@ -182,9 +184,13 @@ def open_sequence(root: str | Path, check_images: bool = True) -> Sequence:
         problems.append(Problem(root / "masks" / f"{first}.png", "missing first-frame mask (frame 0 needs one)"))
 
     height = width = 0
+    occluders = _stems(root / "masks_occluder", (".png", ".jpg")) if (root / "masks_occluder").is_dir() else {}
+    occluders = {f: path for f, path in occluders.items() if f in rgb}
     if check_images and not problems:
         height, width, image_problems, warnings = _check_images(frame_ids, rgb, depth, masks)
         problems.extend(image_problems)
+        if not problems:
+            _check_occluders(occluders, height, width, problems)
     if problems:
         raise SequenceError(problems)
     if not check_images:
@@ -218,7 +224,25 @@ def open_sequence(root: str | Path, check_images: bool = True) -> Sequence:
         gt_pose_paths=gt_pose_paths,
         gt_mesh_path=mesh if mesh.is_file() else None,
         warnings=warnings,
+        occluder_paths=[occluders.get(f) for f in frame_ids],
     )
+
+
+def _read_mask(path: Path) -> np.ndarray:
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image.ndim == 3:
+        image = image.max(axis=2)
+    return image > 0
+
+
+def _check_occluders(occluders: dict[str, Path], height: int, width: int, problems: list[Problem]) -> None:
+    for path in occluders.values():
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if image is None:
+            problems.append(Problem(path, "cannot be read as an image"))
+        elif image.shape[:2] != (height, width):
+            problems.append(Problem(path, f"occluder mask size {image.shape[1]}x{image.shape[0]} does not match "
+                                          f"the frames' {width}x{height}"))
 
 
 def _check_pose_file(path: Path, problems: list[Problem]) -> None:

@@ -1,4 +1,4 @@
-"""Depth lookups, the fused object model, geometric complexity, model association, mask propagation."""
+"""Depth lookups, the fused object model, geometric complexity, model association."""
 
 from __future__ import annotations
 
@@ -147,30 +147,3 @@ def icp_to_model(cloud_cam: o3d.geometry.PointCloud, model: ObjectModel, start: 
             o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=30))
         pose = np.asarray(result.transformation)
     return pose
-
-
-def propagate_mask(depth_m: np.ndarray, K: np.ndarray, model_points_obj: np.ndarray, ob_in_cam: np.ndarray,
-                   grow_px: int = 12, depth_tolerance_m: float = 0.02) -> np.ndarray:
-    """Object mask for a frame without one: the model projected at the predicted pose, grown by
-    ``grow_px``, kept where the observed depth lies within the projected depth range (± tolerance)."""
-    h, w = depth_m.shape
-    points = transform_points(ob_in_cam, model_points_obj)
-    points = points[points[:, 2] > 1e-3]
-    u = np.round(points[:, 0] / points[:, 2] * K[0, 0] + K[0, 2]).astype(int)
-    v = np.round(points[:, 1] / points[:, 2] * K[1, 1] + K[1, 2]).astype(int)
-    keep = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    near = np.full((h, w), np.inf, np.float32)
-    far = np.zeros((h, w), np.float32)
-    np.minimum.at(near, (v[keep], u[keep]), points[keep, 2].astype(np.float32))
-    np.maximum.at(far, (v[keep], u[keep]), points[keep, 2].astype(np.float32))
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow_px + 1, 2 * grow_px + 1))
-    footprint = cv2.dilate(np.isfinite(near).astype(np.uint8), kernel) > 0
-    near_grown = -cv2.dilate(-np.where(np.isfinite(near), near, 1e3).astype(np.float32), kernel)
-    far_grown = cv2.dilate(far, kernel)
-    mask = footprint & (depth_m > 0) & (depth_m >= near_grown - depth_tolerance_m) & \
-        (depth_m <= far_grown + depth_tolerance_m)
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    if count <= 1:
-        return mask
-    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    return labels == largest

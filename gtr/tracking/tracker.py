@@ -29,14 +29,15 @@ from scipy.spatial.transform import Rotation
 
 from gtr.geometry import canonical_first_pose, geodesic_deg, invert_pose, is_rigid, project, transform_points
 from gtr.results import (FLAG_ABSENT, FLAG_COAST_STOPPED, FLAG_DENSE, FLAG_GEOMETRY_OVERRULED, FLAG_GS_REFINED, FLAG_GS_REJECTED, FLAG_ICP_REJECTED, FLAG_LOST, FLAG_LOW_TEXTURE,
-                         FLAG_MASK_PROPAGATED, FLAG_RELOCALISED, FrameResult)
+                         FLAG_MASK_PROPAGATED, FLAG_OCCLUDED, FLAG_RELOCALISED, FrameResult)
 from gtr.tracking.features import (Keypoints, SiftDetector, appearance_complexity, corner_points, high_pass,
                                    informative_points,
                                    local_normalise, motion_information, structure_tensors, to_gray)
 from gtr.tracking.direct import (GeometricTarget, PhotometricTarget, align, blind_rotation_axis, drop_static_samples,
                                  photometric_image, sample_target, spin_scan, unobservable_anchor)
 from gtr.tracking.geometry3d import (ObjectModel, associate, frame_cloud, geometric_complexity, geometric_fit,
-                                     icp_to_model, lift, propagate_mask, view_cosines)
+                                     icp_to_model, lift, view_cosines)
+from gtr.tracking.occlusion import PropagationConfig, find_support_plane, propagate_masks
 from gtr.tracking.matching import DenseMatcher, match_descriptors, track_points
 from gtr.tracking.print_image import mask_box, print_image, static_background
 from gtr.tracking.registration import register
@@ -102,6 +103,8 @@ class TrackerConfig:
     min_keyframe_pixels: int = 200          # a frame with less masked depth never becomes a keyframe
     min_object_pixels: int = 100            # a frame with less masked depth is absent (object out of view) ...
     min_propagated_share: float = 0.25      # ... and so is a propagated mask under this share of the last keyframe's
+    max_hidden_share: float = 0.5           # a frame whose expected silhouette an occluder hides more of: no keyframe
+    propagation: PropagationConfig = field(default_factory=PropagationConfig)  # masks of frames without one
     velocity_window: int = 5                # poses averaged by the constant-velocity prediction
     lost_anchor: str = "unobservable"       # lost frames: hold the prediction in unobservable | all directions
     lost_observable_ratio: float = 0.05     # ... unobservable: eigenvalue below this share of the largest
@@ -125,6 +128,8 @@ class TrackerConfig:
             self.spin = SpinGraphConfig(**self.spin)
         if isinstance(self.splat, dict):
             self.splat = SplatRefineConfig(**self.splat)
+        if isinstance(self.propagation, dict):
+            self.propagation = PropagationConfig(**self.propagation)
         if self.mode not in MODES:
             raise ValueError(f"tracker mode must be one of {MODES}, got {self.mode!r}")
         if self.lost_anchor not in ("all", "unobservable"):
@@ -175,6 +180,7 @@ class _Frame:
     print_image: np.ndarray | None = None  # its print image, when the spin scan made one
     blind_axis: np.ndarray | None = None   # unit camera-frame rotation axis the geometry could not see
     matches: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (kf px, kf depth m, frame px) used
+    occluder: np.ndarray | None = None     # [H, W] bool: what lies in front of the object
 
 
 class OnlineTracker:
@@ -198,14 +204,17 @@ class OnlineTracker:
         self.chain_image: np.ndarray | None = None
         self.chain_px = np.zeros((0, 2), np.float32)
         self.chain_alive = np.zeros(0, bool)
+        self.support_plane: np.ndarray | None = None  # the table the object stands on (from frame 0)
         self.loop = LoopDetector(self.config.pgo, self.config.keyframe_rotation_deg)
         self.corrections: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # last PGO: frame -> (old, new) pose
         self._pending_loop: tuple | None = None  # (distance°, keyframe node, frame, tracked px, ok) awaiting closure
 
     # ----------------------------------------------------------------------------- public
-    def step(self, rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray | None, index: int | None = None
-             ) -> FrameResult:
-        """Track one frame: rgb [H, W, 3] uint8, depth [H, W] metres, mask [H, W] bool or None."""
+    def step(self, rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray | None, index: int | None = None,
+             occluder: np.ndarray | None = None) -> FrameResult:
+        """Track one frame: rgb [H, W, 3] uint8, depth [H, W] metres, mask [H, W] bool or None (then it
+        is propagated from the model), occluder [H, W] bool or None (a given mask of what is in front of
+        the object; added to the occluder found from depth)."""
         start = time.perf_counter()
         index = self.frames_seen if index is None else index
         self.frames_seen = index + 1
@@ -213,7 +222,9 @@ class OnlineTracker:
             if mask is None or not mask.any():
                 raise ValueError("the first frame needs a non-empty mask")
             frame = self._prepare(rgb, depth_m, mask, 0)
+            frame.occluder = occluder
             pose = canonical_first_pose(depth_m, self.K, mask)
+            self.support_plane = find_support_plane(depth_m, self.K, mask)
             kf = self._add_keyframe(index, frame, pose)
             frame.confidence = 1.0  # the object frame is defined by this frame
             self.history.append(pose)
@@ -222,15 +233,18 @@ class OnlineTracker:
         predicted = self.predict()
         flags = 0
         given = mask is not None and bool(mask.any())
+        occlusion = propagate_masks(depth_m, self.K, self.model.points, predicted, self.config.voxel_m,
+                                    self.config.propagation, self.support_plane, occluder)
         if not given:
-            mask = propagate_mask(depth_m, self.K, self.model.points, predicted)
+            mask = occlusion.object
             flags |= FLAG_MASK_PROPAGATED
         if self._out_of_view(depth_m, mask, given):
-            return self._absent(mask, flags, start)
+            return self._absent(mask, flags, start, occlusion.occluder)
         returning = self._absent_streak
         if returning:
             predicted = self._reacquisition_start(depth_m, mask)
         frame = self._prepare(rgb, depth_m, mask, flags)
+        frame.occluder = occlusion.occluder
         last = self.keyframes[-1]
         if returning:  # its rotation is unknown: the keyframes, not the held pose, say where it is
             found = self._reacquire(frame, predicted)
@@ -255,6 +269,9 @@ class OnlineTracker:
                        or bool(frame.flags & (FLAG_LOST | FLAG_RELOCALISED)))
         if is_keyframe and np.count_nonzero(frame.mask & (frame.depth_m > 0)) < self.config.min_keyframe_pixels:
             is_keyframe = False  # nothing to learn from (no depth in the mask): keep the last keyframe
+        if occlusion.hidden_share > self.config.max_hidden_share:
+            frame.flags |= FLAG_OCCLUDED
+            is_keyframe = False  # mostly behind an occluder: the keyframe pool keeps a clearer view
         complexity = float("nan")
         if is_keyframe or self.config.refine_all_frames:
             mark = time.perf_counter()
@@ -309,7 +326,7 @@ class OnlineTracker:
         last = self.keyframes[-1]
         return not given and pixels < self.config.min_propagated_share * np.count_nonzero(last.mask & (last.depth_m > 0))
 
-    def _absent(self, mask: np.ndarray, flags: int, start: float) -> FrameResult:
+    def _absent(self, mask: np.ndarray, flags: int, start: float, occluder: np.ndarray) -> FrameResult:
         """The object is out of view: hold the last pose (flag ``absent``), stop any coasting, and
         re-acquire when it returns (:meth:`_reacquisition_start`, :meth:`_reacquire`)."""
         pose = self.history[-1].copy()
@@ -317,7 +334,7 @@ class OnlineTracker:
         self._coasting, self._coast_broken = None, False
         self.history = (self.history + [pose])[-self.history_length:]
         return FrameResult(ob_in_cam=pose, keyframe=False, flags=flags | FLAG_ABSENT, mask=mask, confidence=0.0,
-                           timings_ms={"total": (time.perf_counter() - start) * 1000})
+                           timings_ms={"total": (time.perf_counter() - start) * 1000}, occluder=occluder)
 
     def _reacquisition_start(self, depth_m: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """The start of the first frame after an absence: the held pose moved by the shift of the object
@@ -371,6 +388,8 @@ class OnlineTracker:
         self._reset_keyframe_state()
         for index, rgb, depth_m, mask, pose in keyframes:
             self._add_keyframe(index, self._prepare(rgb, depth_m, mask, 0), np.asarray(pose, np.float64))
+        if keyframes:  # the first keyframe is frame 0 with its given mask, as in ``step``
+            self.support_plane = find_support_plane(keyframes[0][2], self.K, keyframes[0][3])
         recent = [np.asarray(p, np.float64) for p in recent_poses]
         self.history = recent[-self.history_length:]
         before = recent[:len(recent) - lost_streak]
@@ -958,7 +977,8 @@ class OnlineTracker:
         return FrameResult(ob_in_cam=pose, keyframe=keyframe, appearance_complexity=frame.complexity,
                            geometric_complexity=complexity, flags=frame.flags, timings_ms=dict(frame.timings),
                            confidence=frame.confidence,
-                           mask=frame.mask, corrected_keyframes={i: new for i, (_, new) in self.corrections.items()})
+                           mask=frame.mask, occluder=frame.occluder,
+                           corrected_keyframes={i: new for i, (_, new) in self.corrections.items()})
 
 
 def _mean_motion(poses: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

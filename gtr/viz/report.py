@@ -89,6 +89,30 @@ def six_view_sheet(rows: dict[str, dict[str, np.ndarray]]) -> np.ndarray:
     return np.concatenate(lines, axis=0)
 
 
+def mask_overlay(rgb: np.ndarray, mask: np.ndarray, occluder: np.ndarray | None, size: int = 256) -> np.ndarray:
+    """[size, size, 3] RGB tile: the frame with the object mask tinted green and the occluder red,
+    letterboxed to a square."""
+    image = rgb.astype(np.float32)
+    image[mask] = 0.5 * image[mask] + 0.5 * np.array([40, 220, 40])
+    if occluder is not None:
+        image[occluder] = 0.5 * image[occluder] + 0.5 * np.array([230, 40, 40])
+    h, w = mask.shape
+    scale = size / max(h, w)
+    small = cv2.resize(image.astype(np.uint8), (max(1, round(w * scale)), max(1, round(h * scale))),
+                       interpolation=cv2.INTER_AREA)
+    tile = np.full((size, size, 3), 255, np.uint8)
+    top, left = (size - small.shape[0]) // 2, (size - small.shape[1]) // 2
+    tile[top:top + small.shape[0], left:left + small.shape[1]] = small
+    return tile
+
+
+def mask_row(tiles: list[tuple[str, np.ndarray]], columns: int = len(SIX_VIEWS)) -> np.ndarray:
+    """One labelled row of ``columns`` tiles (blank where fewer are given)."""
+    blank = np.full_like(tiles[0][1], 255) if tiles else np.full((256, 256, 3), 255, np.uint8)
+    cells = [_label(tile, text) for text, tile in tiles[:columns]] + [blank] * max(0, columns - len(tiles))
+    return np.concatenate(cells, axis=1)
+
+
 def _panel(series: dict[str, tuple[np.ndarray, tuple[int, int, int]]], title: str, unit: str,
            width: int = 900, height: int = 260) -> np.ndarray:
     canvas = np.full((height, width, 3), 255, np.uint8)

@@ -1,12 +1,11 @@
-"""Depth lifting, model association, geometric complexity, mask propagation — against synthetic GT."""
+"""Depth lifting, model association, geometric complexity — against synthetic GT."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from gtr.geometry import invert_pose, make_pose, rotation_about, transform_points
-from gtr.tracking.geometry3d import (ObjectModel, associate, frame_cloud, geometric_complexity, lift,
-                                     propagate_mask, view_cosines)
+from gtr.tracking.geometry3d import ObjectModel, associate, frame_cloud, geometric_complexity, lift, view_cosines
 
 K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
 
@@ -50,15 +49,3 @@ def test_geometric_complexity_orders_box_below_dino(box_sequence, tmp_path):
     flat = geometric_complexity(frame_cloud(box_sequence.depth_m(0), box_sequence.K, box_sequence.mask(0), 0.003), 0.01)
     curved = geometric_complexity(frame_cloud(dino.depth_m(0), dino.K, dino.mask(0), 0.003), 0.01)
     assert 0 <= flat < curved < 1 / 3, (flat, curved)
-
-
-def test_mask_propagation_matches_the_true_mask(box_sequence):
-    seq = box_sequence
-    model = ObjectModel(0.003)
-    for i in (0, 3):
-        model.add(frame_cloud(seq.depth_m(i), seq.K, seq.mask(i), 0.003), seq.gt_pose(i))
-    predicted = make_pose(rotation_about([0, 1, 0], np.radians(2)), np.zeros(3)) @ seq.gt_pose(5)  # 2° off
-    mask = propagate_mask(seq.depth_m(5), seq.K, model.points, predicted)
-    truth = seq.mask(5)
-    iou = (mask & truth).sum() / (mask | truth).sum()
-    assert iou > 0.9, iou

@@ -1,0 +1,89 @@
+"""Object / occluder masks without a given mask, against the generator's true visible-object and hand masks."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gtr.geometry import invert_pose, make_pose, rotation_about
+from gtr.io.sequence import open_sequence
+from gtr.synth.generate import SynthSpec, generate_sequence
+from gtr.synth.trajectory import TurntableTrajectory
+from gtr.tracking.geometry3d import ObjectModel, frame_cloud
+from gtr.tracking.occlusion import find_support_plane, propagate_masks
+
+VOXEL = 0.003
+
+
+@pytest.fixture(scope="module")
+def hand_box(tmp_path_factory):
+    """A randomised box on a table with a hand sweeping in front of it (masks exclude the hand)."""
+    spec = SynthSpec(object="box", frames=24, width=320, height=240, seed=1000, variety="random", occluder="hand",
+                     trajectory=TurntableTrajectory(turn_deg=60.0, tilt_deg=20.0))  # ~3° per frame, as at 30 Hz
+    root = generate_sequence(spec, tmp_path_factory.mktemp("hand") / "box", progress=False)
+    return open_sequence(root)
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum() / max((a | b).sum(), 1))
+
+
+def test_support_plane_is_the_turntable(hand_box):
+    seq = hand_box
+    plane = find_support_plane(seq.depth_m(0), seq.K, seq.mask(0))
+    assert plane is not None
+    gt = seq.gt_poses()
+    turn = gt[3][:3, :3] @ gt[0][:3, :3].T  # the turntable turns about its up axis (camera frame)
+    angle = np.arccos(np.clip((np.trace(turn) - 1) / 2, -1, 1))
+    axis = np.array([turn[2, 1] - turn[1, 2], turn[0, 2] - turn[2, 0], turn[1, 0] - turn[0, 1]]) / (2 * np.sin(angle))
+    assert abs(plane[:3] @ axis) > 0.99, (plane, axis)
+    # The object stands above it: the box's lowest points are within a few centimetres.
+    v, u = np.nonzero(seq.mask(0))
+    z = seq.depth_m(0)[v, u]
+    points = np.stack([(u - seq.K[0, 2]) * z / seq.K[0, 0], (v - seq.K[1, 2]) * z / seq.K[1, 1], z], axis=1)
+    side = points @ plane[:3] + plane[3]
+    side = side if np.median(side) > 0 else -side
+    assert side.min() > -0.005 and side.min() < 0.03
+
+
+def test_propagated_mask_leaves_out_the_hand_and_the_table(hand_box):
+    seq = hand_box
+    plane = find_support_plane(seq.depth_m(0), seq.K, seq.mask(0))
+    model = ObjectModel(VOXEL)
+    model.add(frame_cloud(seq.depth_m(0), seq.K, seq.mask(0), VOXEL), seq.gt_pose(0))
+    checked, ious = 0, []
+    for i in range(1, len(seq)):
+        truth, hand = seq.mask(i), seq.occluder(i)
+        predicted = make_pose(rotation_about([0, 1, 0], np.radians(1.0)), np.array([0.002, 0, 0])) @ seq.gt_pose(i)
+        masks = propagate_masks(seq.depth_m(i), seq.K, model.points, predicted, VOXEL, support_plane=plane)
+        assert _iou(masks.object, truth) > 0.8, (i, _iou(masks.object, truth))
+        assert np.count_nonzero(masks.object & ~truth) <= 0.02 * np.count_nonzero(truth), i  # no table, no hand
+        assert np.count_nonzero(masks.object & hand) <= 0.005 * np.count_nonzero(masks.object), i
+        ious.append(_iou(masks.object, truth))
+        in_front = hand & masks.expected
+        if np.count_nonzero(in_front) > 200:  # the hand crosses the object: it is found there
+            assert np.count_nonzero(masks.occluder & in_front) > 0.9 * np.count_nonzero(in_front), i
+            assert np.count_nonzero(masks.occluder & truth) <= 0.01 * np.count_nonzero(masks.occluder), i
+            assert abs(masks.hidden_share - np.count_nonzero(in_front) / np.count_nonzero(masks.expected)) < 0.1
+            checked += 1
+        model.add(frame_cloud(seq.depth_m(i), seq.K, truth, VOXEL), seq.gt_pose(i))
+    assert checked >= 3, checked
+    assert np.median(ious) > 0.97, np.median(ious)
+
+
+def test_a_given_occluder_is_added_and_never_object(hand_box):
+    seq = hand_box
+    model = ObjectModel(VOXEL)
+    model.add(frame_cloud(seq.depth_m(0), seq.K, seq.mask(0), VOXEL), seq.gt_pose(0))
+    i = int(np.argmax([np.count_nonzero(seq.occluder(k) & seq.mask(k - 1)) for k in range(1, 6)])) + 1
+    given = np.zeros_like(seq.mask(i))
+    given[:, : given.shape[1] // 2] = True  # an (over-wide) given occluder: the left half of the image
+    masks = propagate_masks(seq.depth_m(i), seq.K, model.points, seq.gt_pose(i), VOXEL, occluder_given=given)
+    assert masks.occluder[given].all() and not (masks.object & given).any()
+
+
+def test_nothing_to_render_gives_empty_masks(hand_box):
+    seq = hand_box
+    behind = make_pose(np.eye(3), np.array([0.0, 0.0, -1.0]))  # the model behind the camera
+    masks = propagate_masks(seq.depth_m(1), seq.K, np.zeros((10, 3)), behind @ invert_pose(np.eye(4)), VOXEL)
+    assert not masks.object.any() and not masks.expected.any() and masks.hidden_share == 0.0
