@@ -27,6 +27,7 @@ relocalise_candidates: 4
 velocity_window: 5
 min_keyframe_pixels: 200
 relocalise_max_deviation_deg: 15.0
+first_mask_only: false          # ignore the input's masks after frame 0 (propagate them all)
 max_hidden_share: 0.5           # an occluder hides more of the expected silhouette: no keyframe (flag occluded)
 propagation:                    # masks of frames without one (gtr.tracking.occlusion.PropagationConfig)
   grow_px: 12                   # band around the model silhouette the object may move / grow into

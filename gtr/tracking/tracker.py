@@ -103,6 +103,7 @@ class TrackerConfig:
     min_keyframe_pixels: int = 200          # a frame with less masked depth never becomes a keyframe
     min_object_pixels: int = 100            # a frame with less masked depth is absent (object out of view) ...
     min_propagated_share: float = 0.25      # ... and so is a propagated mask under this share of the last keyframe's
+    first_mask_only: bool = False           # ignore given masks after frame 0 (propagate them all)
     max_hidden_share: float = 0.5           # a frame whose expected silhouette an occluder hides more of: no keyframe
     propagation: PropagationConfig = field(default_factory=PropagationConfig)  # masks of frames without one
     velocity_window: int = 5                # poses averaged by the constant-velocity prediction
@@ -232,13 +233,13 @@ class OnlineTracker:
 
         predicted = self.predict()
         flags = 0
-        given = mask is not None and bool(mask.any())
+        given = mask is not None and bool(mask.any()) and not self.config.first_mask_only
         occlusion = propagate_masks(depth_m, self.K, self.model.points, predicted, self.config.voxel_m,
                                     self.config.propagation, self.support_plane, occluder)
         if not given:
             mask = occlusion.object
             flags |= FLAG_MASK_PROPAGATED
-        if self._out_of_view(depth_m, mask, given):
+        if self._out_of_view(depth_m, mask, given, np.count_nonzero(occlusion.expected & occlusion.occluder)):
             return self._absent(mask, flags, start, occlusion.occluder)
         returning = self._absent_streak
         if returning:
@@ -316,15 +317,17 @@ class OnlineTracker:
         self.history = self.history[-self.history_length:]
         return self._result(frame, pose, is_keyframe, complexity, start)
 
-    def _out_of_view(self, depth_m: np.ndarray, mask: np.ndarray, given: bool) -> bool:
+    def _out_of_view(self, depth_m: np.ndarray, mask: np.ndarray, given: bool, hidden_px: int) -> bool:
         """Too little of the object to track: fewer than ``min_object_pixels`` masked depth pixels, or a
         propagated mask under ``min_propagated_share`` of the last keyframe's (the model projected where
-        the object was finds only what lies around it)."""
+        the object was finds only what lies around it) that the ``hidden_px`` pixels of the expected
+        silhouette behind an occluder do not explain (then it is hidden, not gone)."""
         pixels = int(np.count_nonzero(mask & (depth_m > 0)))
         if pixels < self.config.min_object_pixels:
             return True
         last = self.keyframes[-1]
-        return not given and pixels < self.config.min_propagated_share * np.count_nonzero(last.mask & (last.depth_m > 0))
+        return not given and pixels + hidden_px < \
+            self.config.min_propagated_share * np.count_nonzero(last.mask & (last.depth_m > 0))
 
     def _absent(self, mask: np.ndarray, flags: int, start: float, occluder: np.ndarray) -> FrameResult:
         """The object is out of view: hold the last pose (flag ``absent``), stop any coasting, and

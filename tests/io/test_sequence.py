@@ -160,3 +160,17 @@ def test_cli_prints_one_line_per_problem_and_exits_nonzero(sequence_copy, tmp_pa
     assert lines == [f"gtr: error: {sequence_copy / 'rgb' / '000005.png'}: has no depth image "
                      f"(expected depth/000005.png)"]
     assert "Traceback" not in proc.stderr
+
+
+def test_occluder_masks_are_optional_per_frame_and_checked(sequence_copy):
+    assert open_sequence(sequence_copy).occluder(0) is None  # no masks_occluder/ folder
+    folder = sequence_copy / "masks_occluder"
+    folder.mkdir()
+    hand = np.zeros((240, 320), np.uint8)
+    hand[100:200, 50:120] = 255
+    cv2.imwrite(str(folder / "000002.png"), hand)
+    seq = open_sequence(sequence_copy)
+    assert seq.occluder(1) is None and np.count_nonzero(seq.occluder(2)) == 100 * 70
+    cv2.imwrite(str(folder / "000003.png"), hand[:100])
+    assert only_problem(sequence_copy) == (f"{folder / '000003.png'}: occluder mask size 320x100 does not match "
+                                           "the frames' 320x240")

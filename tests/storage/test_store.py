@@ -51,6 +51,26 @@ def test_round_trip_frames_and_results(tmp_path):
     assert status.first_missing == {"ingest": 0, "track": 0}
 
 
+def test_occluder_masks_round_trip_and_are_absent_until_given(tmp_path):
+    store = make_store(tmp_path / "run.zarr")
+    rgb, depth = np.zeros((24, 32, 3), np.uint8), np.full((24, 32), 500, np.uint16)
+    mask = np.zeros((24, 32), bool)
+    mask[5:15, 5:15] = True
+    store.write_frame(0, rgb, depth, mask)
+    store.write_result(0, FrameResult(np.eye(4), mask=mask))
+    assert store.occluder(0) is None and store.result(0).occluder is None  # no array until one is seen
+    hand = np.zeros((24, 32), bool)
+    hand[10:20, 8:30] = True
+    store.write_frame(1, rgb, depth, None, occluder=hand)
+    store.write_result(1, FrameResult(np.eye(4), mask=mask & ~hand, occluder=hand))
+    again = RunStore.open(tmp_path / "run.zarr", mode="r")
+    np.testing.assert_array_equal(again.occluder(1), hand)
+    assert again.occluder(0) is None  # an all-empty given mask reads as none
+    np.testing.assert_array_equal(again.result(1).occluder, hand)
+    np.testing.assert_array_equal(again.result(1).mask, mask & ~hand)
+    assert not again.result(0).occluder.any()
+
+
 def test_stage_markers(tmp_path):
     store = make_store(tmp_path / "run.zarr")
     assert not store.stage_done("recon")

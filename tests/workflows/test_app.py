@@ -145,3 +145,32 @@ def test_synth_eval_status_subcommands(tmp_path):
     assert "track" in status.stdout and "2 settings" in status.stdout and "keyframes_moved=3" in status.stdout
     full = run_gtr("status", str(tmp_path / "r"), "--settings", cwd=tmp_path)
     assert '"mode": "auto"' in full.stdout
+
+
+def test_first_mask_only_run_writes_object_and_occluder_masks(tmp_path):
+    """A hand sweeps in front of the box and only frame 0's mask is used: the propagated masks keep the
+    hand out, and the run folder shows both (PNGs and the report's mask row)."""
+    import cv2
+
+    out = tmp_path / "run"
+    run_gtr("demo", f"output={out}", *SHORT, "synth.variety=random", "synth.seed=1000", "synth.occluder=hand",
+            "tracker.first_mask_only=true", cwd=tmp_path)
+    used = sorted((out / "masks_used").glob("*.png"))
+    assert len(used) == 16 and len(list((out / "masks_occluder").glob("*.png"))) == 16
+    frames = open_sequence(out / "input")
+    overlap, hand_seen, ious = 0, 0, []
+    for i, path in enumerate(used):
+        mask = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) > 0
+        occluder = cv2.imread(str(out / "masks_occluder" / path.name), cv2.IMREAD_GRAYSCALE) > 0
+        hand, truth = frames.occluder(i), frames.mask(i)
+        overlap += np.count_nonzero(mask & hand)
+        hand_seen += np.count_nonzero(occluder & hand)
+        ious.append(np.count_nonzero(mask & truth) / np.count_nonzero(mask | truth))
+    assert overlap == 0 and hand_seen > 1000 and np.median(ious) > 0.95, (overlap, hand_seen, np.median(ious))
+    table = (out / "frames.csv").read_text().splitlines()
+    assert all(row.split(",")[table[0].split(",").index("mask_propagated")] == "1" for row in table[2:])
+    metrics = json.loads((out / "metrics.json").read_text())
+    # Per-frame masks on the same frames: 2.55°, precision 0.935 (a hard 60° turn behind the hand at 320x240).
+    assert metrics["R_err_deg"] < 3.2 and metrics["precision"] > 0.9, metrics
+    report = cv2.imread(str(out / "report.png"))
+    assert report.shape[0] == 3 * 256  # 3DGS row, mesh row, mask row
