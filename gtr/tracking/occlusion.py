@@ -123,21 +123,62 @@ def _plane_distance(depth_m: np.ndarray, K: np.ndarray, plane: np.ndarray, regio
 
 
 def propagate_masks(depth_m: np.ndarray, K: np.ndarray, points_obj: np.ndarray, ob_in_cam: np.ndarray,
-                                    spacing_m: float, cfg: PropagationConfig = PropagationConfig(),
+                    spacing_m: float, cfg: PropagationConfig = PropagationConfig(),
                     support_plane: np.ndarray | None = None, occluder_given: np.ndarray | None = None
                     ) -> PropagatedMasks:
     """Object and occluder masks of a frame from the model (object-frame points ``points_obj``, about
     ``spacing_m`` apart) at the predicted pose ``ob_in_cam``. Pixels within ``plane_tol_m`` of
     ``support_plane`` (:func:`find_support_plane`) are never object; ``occluder_given`` (e.g. a hand
-    mask) is added to the occluder found from depth."""
+    mask) is added to the occluder found from depth. The occluder is looked for within
+    ``grow_px + plane_ring_px`` of the model's silhouette."""
     h, w = depth_m.shape
-    model = render_model_depth(points_obj, ob_in_cam, K, (h, w), spacing_m)
+    full = np.zeros((h, w), bool)
+    result = PropagatedMasks(full, full.copy(), full.copy())
+    roi = _region_of_interest(points_obj, ob_in_cam, K, (h, w), cfg.grow_px + cfg.plane_ring_px)
+    if roi is not None:
+        (y0, y1), (x0, x1) = roi
+        crop_K = K.copy()
+        crop_K[0, 2] -= x0
+        crop_K[1, 2] -= y0
+        crop = _propagate_in(depth_m[y0:y1, x0:x1].astype(np.float32), crop_K, points_obj, ob_in_cam, spacing_m,
+                             cfg, support_plane)
+        for whole, part in zip((result.object, result.occluder, result.expected), crop):
+            whole[y0:y1, x0:x1] = part
+    if occluder_given is not None:
+        result.occluder |= occluder_given
+        result.object &= ~occluder_given
+    return result
+
+
+def _region_of_interest(points_obj: np.ndarray, ob_in_cam: np.ndarray, K: np.ndarray, shape: tuple[int, int],
+                        margin_px: int) -> tuple[tuple[int, int], tuple[int, int]] | None:
+    """((y0, y1), (x0, x1)): the model's projected bounding box grown by ``margin_px``, clipped to the
+    image; None when no model point projects into it."""
+    points = transform_points(ob_in_cam, points_obj)
+    points = points[points[:, 2] > 1e-3]
+    if len(points) == 0:
+        return None
+    u = points[:, 0] / points[:, 2] * K[0, 0] + K[0, 2]
+    v = points[:, 1] / points[:, 2] * K[1, 1] + K[1, 2]
+    inside = (u >= 0) & (u < shape[1]) & (v >= 0) & (v < shape[0])
+    if not inside.any():
+        return None
+    u, v = u[inside], v[inside]
+    x0, x1 = max(int(u.min()) - margin_px, 0), min(int(np.ceil(u.max())) + margin_px + 1, shape[1])
+    y0, y1 = max(int(v.min()) - margin_px, 0), min(int(np.ceil(v.max())) + margin_px + 1, shape[0])
+    return (y0, y1), (x0, x1)
+
+
+def _propagate_in(depth_m: np.ndarray, K: np.ndarray, points_obj: np.ndarray, ob_in_cam: np.ndarray,
+                  spacing_m: float, cfg: PropagationConfig, support_plane: np.ndarray | None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(object, occluder, expected) masks of one image region (``K`` is the region's intrinsics)."""
+    model = render_model_depth(points_obj, ob_in_cam, K, depth_m.shape, spacing_m)
     expected = np.isfinite(model)
     if not expected.any():
-        empty = np.zeros((h, w), bool)
-        return PropagatedMasks(empty, empty.copy() if occluder_given is None else occluder_given.copy(), empty.copy())
+        return expected, expected.copy(), expected.copy()
     band = _dilate(expected, cfg.grow_px)
-    kernel = _disc(cfg.grow_px)
+    kernel = np.ones((2 * cfg.grow_px + 1, 2 * cfg.grow_px + 1), np.uint8)  # square: separable, fast
     finite = np.where(expected, model, 1e3).astype(np.float32)
     near = -cv2.dilate(-finite, kernel, borderType=cv2.BORDER_REPLICATE)  # nearest model depth around
     far = cv2.dilate(np.where(expected, model, 0).astype(np.float32), kernel, borderType=cv2.BORDER_REPLICATE)
@@ -145,16 +186,14 @@ def propagate_masks(depth_m: np.ndarray, K: np.ndarray, points_obj: np.ndarray, 
     # In front of the nearest model surface around it (not the model pixel itself: a misaligned edge of
     # the object's own parts is no occluder).
     in_front = band & valid & (depth_m < near - cfg.occluder_margin_m)
-    occluder = _occluder_region(depth_m.astype(np.float32), valid, in_front, float(model[expected].min()), cfg)
-    if occluder_given is not None:
-        occluder |= occluder_given
+    occluder = _occluder_region(depth_m, valid, in_front, float(model[expected].min()), cfg)
     # Not behind the farthest model surface around it (a small pose error moves a surface seen at a
     # grazing angle by centimetres in depth: the pixel's own model depth is too strict a test).
     candidate = band & valid & ~in_front & (depth_m <= far + cfg.surface_tol_m)
     if support_plane is not None:  # the table: never object (nor, once fused, part of the model)
         candidate &= ~(_plane_distance(depth_m, K, support_plane, candidate) < cfg.plane_tol_m)
     candidate &= ~_dilate(occluder, 2)
-    return PropagatedMasks(_components_on_model(candidate, expected, cfg), occluder, expected)
+    return _components_on_model(candidate, expected, cfg), occluder, expected
 
 
 def _disc(radius_px: int) -> np.ndarray:
@@ -162,8 +201,11 @@ def _disc(radius_px: int) -> np.ndarray:
 
 
 def _dilate(mask: np.ndarray, radius_px: int) -> np.ndarray:
-    """Binary dilation by a disc; outside the image counts as empty (OpenCV's default border does not)."""
-    return cv2.dilate(mask.astype(np.uint8), _disc(radius_px), borderType=cv2.BORDER_CONSTANT, borderValue=0) > 0
+    """Binary dilation by a disc of ``radius_px`` (a distance transform: one pass whatever the radius);
+    outside the image counts as empty."""
+    if not mask.any():
+        return np.zeros_like(mask, bool)
+    return cv2.distanceTransform((~mask.astype(bool)).astype(np.uint8), cv2.DIST_L2, 3) <= radius_px
 
 
 def _occluder_region(depth_m: np.ndarray, valid: np.ndarray, seeds: np.ndarray, nearest_model_m: float,
