@@ -1,6 +1,6 @@
 """Small rigid-body and camera helpers.
 
-Conventions (DESIGN §1): metres, OpenCV pinhole camera (x right, y down, z forward),
+Conventions (README "Input", conventions): metres, OpenCV pinhole camera (x right, y down, z forward),
 poses are ``ob_in_cam`` 4x4 float64 matrices with ``x_cam = T @ x_obj``.
 """
 
@@ -87,7 +87,7 @@ def project(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
 
 
 def canonical_first_pose(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """The object frame of DESIGN §1: T_0 = [I | centroid of frame 0's masked 3D points]."""
+    """The object frame of README "Input", conventions: T_0 = [I | centroid of frame 0's masked 3D points]."""
     points = backproject(depth_m, K, mask)
     if len(points) == 0:
         raise ValueError("first-frame mask has no pixel with valid depth")

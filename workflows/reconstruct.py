@@ -1,4 +1,4 @@
-"""Offline reconstruction as resumable Ray tasks (DESIGN §5): fit 3DGS on all keyframes ->
+"""Offline reconstruction as resumable Ray tasks (README "Offline reconstruction"): fit 3DGS on all keyframes ->
 render RGB-D from the icosphere views -> TSDF fusion -> mesh.ply; or the direct keyframe TSDF.
 
 Each task reads its inputs from, and writes its outputs to, the store / run folder, and the driver marks

@@ -1,4 +1,4 @@
-"""Reader for the BundleSDF / YCBInEOAT / FoundationPose sequence layout (DESIGN §2).
+"""Reader for the BundleSDF / YCBInEOAT / FoundationPose sequence layout (README "Input: a sequence folder").
 
     seq/rgb/<id>.png|jpg        8-bit RGB
     seq/depth/<id>.png          uint16 millimetres, 0 = invalid

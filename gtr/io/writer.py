@@ -1,4 +1,4 @@
-"""Writer for the sequence layout of DESIGN §2 (used by the synthetic generator and converters)."""
+"""Writer for the sequence layout (README "Input: a sequence folder"; used by the synthetic generator and converters)."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """Pose metrics as in BundleSDF's evaluation: first-frame alignment, rotation/translation error, ADD, ADD-S.
 
 All poses are [N, 4, 4] ob_in_cam (metres). The prediction lives in its own object frame (frame 0's
-centroid, DESIGN §1); first-frame alignment expresses it in the GT object frame:
+centroid, README "Input", conventions); first-frame alignment expresses it in the GT object frame:
 ``aligned_t = P_t · P_0⁻¹ · G_0``.
 """
 

@@ -1,1 +1,1 @@
-"""Loop closure and sparse reprojection pose-graph optimisation over keyframes (DESIGN §5)."""
+"""Loop closure and sparse reprojection pose-graph optimisation over keyframes (README "Loop closure and pose-graph optimisation")."""

@@ -1,4 +1,4 @@
-"""Sparse reprojection pose graph over keyframes, solved with pypose's Levenberg–Marquardt.
+"""Sparse reprojection pose graph over keyframes, solved by Levenberg–Marquardt (block normal equations).
 
 Nodes are keyframe poses T_k (object-in-camera, 4x4). An edge (i, j) carries 2D correspondences: pixel
 s_m in keyframe i with its depth d_m there, and the pixel t_m where the same surface point was tracked in
@@ -8,8 +8,10 @@ keyframe j. The residual of a correspondence is the reprojection error in pixels
 
 shaped [M, 2] so the robust kernel acts per correspondence. Residuals are invariant to T_k → T_k G
 (the object frame is a gauge), so all nodes are free and the result is re-anchored afterwards so that
-the first node keeps its pose. ``pp.optim.LM`` solves it, with its Jacobian taken in forward mode
-(6N columns, one batched pass) rather than reverse mode (2M rows: O(M²) time and memory).
+the first node keeps its pose. The default solver assembles the normal equations from analytic
+per-correspondence 2x12 Jacobian blocks; ``solver="pypose"`` runs ``pp.optim.LM`` on the same module
+instead (a cross-check), its Jacobian taken in forward mode (6N columns, one batched pass) rather than
+reverse mode (2M rows: O(M²) time and memory).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Loop-closure detection over the keyframe stream (DESIGN §5): when to close a loop, and with what.
+"""Loop-closure detection over the keyframe stream (README "Loop closure and pose-graph optimisation"): when to close a loop, and with what.
 
 The canonical frame starts as the first keyframe. Once the geodesic distance of the current pose from
 it has passed 180° − θ_kf/2 (the object has turned away and is coming back), every new keyframe tracks

@@ -1,5 +1,5 @@
 """The paper's shape extraction: fit 3DGS on all keyframes, render RGB-D from the vertices of an
-icosphere around the object, TSDF-fuse the renders into a coloured mesh (DESIGN §5).
+icosphere around the object, TSDF-fuse the renders into a coloured mesh (README "Offline reconstruction").
 
 Frames: everything is in the object frame (metres); virtual cameras are OpenCV cameras looking at the
 object centre; poses are object-in-camera 4x4.

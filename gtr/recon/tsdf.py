@@ -1,6 +1,6 @@
 """TSDF fusion of masked RGB-D keyframes in the object frame (open3d VoxelBlockGrid) -> coloured mesh.
 
-The legacy ScalableTSDFVolume returns empty meshes on open3d 0.20 (DESIGN §7); the tensor
+The legacy ScalableTSDFVolume returns empty meshes on open3d 0.20; the tensor
 VoxelBlockGrid is used instead. Poses are ob_in_cam, i.e. the object->camera extrinsic.
 """
 

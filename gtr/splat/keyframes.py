@@ -2,7 +2,7 @@
 
 Each keyframe gets Gaussians initialised from its RGB-D at its final pose and briefly fitted on its own
 view. A new keyframe's pose is refined against the frozen Gaussians of the earlier keyframes closest
-to it in orientation (DESIGN §5: refine=gs, or refine=auto when the geometric complexity is low).
+to it in orientation (README "How the tracker works": refine=gs, or refine=auto when the geometric complexity is low).
 """
 
 from __future__ import annotations

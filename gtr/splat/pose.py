@@ -1,4 +1,4 @@
-"""Render-and-compare pose refinement against a frozen Gaussian model (DESIGN §5, §6).
+"""Render-and-compare pose refinement against a frozen Gaussian model (README "How the tracker works").
 
 The pose is T = T0 · Exp(ξ) with ξ a pypose se3 tangent (translation in metres along the object axes,
 rotation in radians about the object origin), so rotation and translation do not trade off through the
@@ -11,7 +11,7 @@ rendered model cover (α̂ ≥ ``min_coverage``); the silhouette over the crop. 
 model was fitted to, compared as the expected depth D̂ / α̂. N_S is a local normalisation of the grey image
 ((I − μ) / σ over a Gaussian window of σ = ``normalise_sigma_px``), with μ and σ taken over S only, the
 same for both images: baked-in shading of earlier keyframes is smooth, so it does not drag the pose toward
-the light (DESIGN §6), and neither the background nor the edge of the model's coverage enters the window.
+the light (README "How the tracker works", step 5), and neither the background nor the edge of the model's coverage enters the window.
 (Normalising over the whole crop put an artificial edge wherever a partial model's coverage ends; with the
 unnormalised depth and the silhouette term, those pulled a partial model toward covering more of the
 frame: 1.6° of spin bias on the noise-free can at a 12° view gap, ``benchmarks/bench_gs_bias.py``.)

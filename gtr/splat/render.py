@@ -1,4 +1,4 @@
-"""One rendering entry point over two backends with the same names and conventions (DESIGN §8.1).
+"""One rendering entry point over two backends with the same names and conventions (README "Gaussian splatting on the CPU").
 
 ``torch``: the CPU reference in :mod:`gtr.splat.rasterize` (with the compiled compositing kernel when it
 builds). ``gsplat``: gsplat's CUDA rasterizer, loaded lazily, only where CUDA exists. Both return a

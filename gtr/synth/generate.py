@@ -1,4 +1,4 @@
-"""Synthetic benchmark sequences in the input layout (DESIGN §2), with GT poses and GT mesh."""
+"""Synthetic benchmark sequences in the input layout (README "Input: a sequence folder"), with GT poses and GT mesh."""
 
 from __future__ import annotations
 

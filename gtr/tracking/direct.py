@@ -5,7 +5,7 @@ Two kinds of residual constrain the current frame's pose ``ob_in_cam``:
 * photometric — keyframe pixels with strong gradients, lifted with the keyframe depth and warped
   into the current frame through the candidate pose, compared in a locally normalised intensity
   space (shading does not turn with the object, so raw intensities would vote for "no motion";
-  DESIGN §6). The warp is exact (per-pixel depth), so unlike patch tracking it has no
+  README "How the tracker works", step 5). The warp is exact (per-pixel depth), so unlike patch tracking it has no
   foreshortening bias on curved surfaces;
 * geometric — point-to-plane distances of the frame's points to the fused keyframe model, on the
   correspondences found by ICP.

@@ -1,11 +1,12 @@
 """Image features for tracking: SIFT query points, informativeness filters, appearance complexity.
 
-Trap (DESIGN §5): on a spinning axis-symmetric object under a fixed light, features on
+Trap (README "How the tracker works"): on a spinning axis-symmetric object under a fixed light, features on
 rotation-invariant texture (stripes, rims) and at the silhouette do not move in the image, and a
 consensus solver would vote for "no rotation". ``informative_points`` removes them: points near the
 silhouette, and points whose local structure tensor is nearly rank one (an edge, whose motion along
-the edge is unobservable — the aperture problem). Tracking runs on high-passed images so that smooth
-shading, which stays put in the image while the object turns, does not drag the tracker.
+the edge is unobservable — the aperture problem). Tracking runs on locally normalised images
+(``local_normalise``: mean and contrast removed at a few pixels' scale) so that smooth shading, which
+stays put in the image while the object turns, does not drag the tracker.
 """
 
 from __future__ import annotations

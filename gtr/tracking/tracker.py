@@ -1,6 +1,6 @@
 """The online tracker: per frame, hybrid appearance/geometry tracking against the last keyframe.
 
-Per frame (DESIGN §5): appearance complexity (SIFT density in the mask) → correspondences to the
+Per frame (README "How the tracker works"): appearance complexity (SIFT density in the mask) → correspondences to the
 last keyframe from the query-point tracker (rich texture) or the dense matcher (low texture) → 3D–3D
 correspondences from depth → TEASER++-style robust relative pose → keyframe test (rotation from the
 last keyframe, visibility, low texture) → keyframes refined by point-to-plane ICP on the fused

@@ -1,6 +1,6 @@
 """The run's visual report: the 3DGS and the mesh from six orthogonal views, and the trajectory plot.
 
-Views are in the object frame, which is the first camera's frame moved to the object centre (DESIGN §1:
+Views are in the object frame, which is the first camera's frame moved to the object centre (README "Input", conventions:
 x right, y down, z away from the first camera): "front" looks from the first camera's side (−z), "back"
 from +z, "left"/"right" from −x/+x, "top" from −y (up), "bottom" from +y. Images are uint8 RGB.
 """
