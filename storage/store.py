@@ -350,7 +350,9 @@ class RunStore:
         """Decode every ingested frame's chunks; a frame whose chunk fails (truncated, corrupt) loses its
         ``ingest`` marker, with one warning line naming the array and the frame, so that it is ingested
         again. Returns those frames."""
-        return self._verify("ingest", self.group["frames"], ("rgb", "depth", "mask", "has_mask"), "ingesting")
+        frames = self.group["frames"]
+        return self._verify("ingest", frames, tuple(name for name in ("rgb", "depth", "mask", "has_mask", "occluder")
+                                                    if name in frames), "ingesting")
 
     def verify_track_markers(self) -> list[int]:
         """Unset the ``track`` markers of frames whose results cannot be decoded or whose stored pose reads
@@ -359,7 +361,7 @@ class RunStore:
         results = self.group["results"]
         return self._verify("track", results, tuple(name for name in ("ob_in_cam", "keyframe", "flags", "mask",
                                                                       "appearance_complexity", "geometric_complexity",
-                                                                      "confidence") if name in results),
+                                                                      "confidence", "occluder") if name in results),
                             "re-tracking", check_pose=True)
 
     def _verify(self, stage: str, group, names: tuple[str, ...], redo: str, check_pose: bool = False) -> list[int]:

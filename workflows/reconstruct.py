@@ -100,10 +100,14 @@ def reconstruct(store_path: Path, out_dir: Path, recon: dict, ray_cfg, progress:
         store.forget_stages([name for name, *_ in stages] + ["gs_fit", "gs_views"])
     store.set_fingerprint("recon", recon)
     seconds: dict[str, float] = {}
-    for name, output, task, args, options in stages:
+    for k, (name, output, task, args, options) in enumerate(stages):
         store = RunStore.open(store_path)
-        if store.stage_done(name) and (output is None or output.is_file()):
-            continue
+        if store.stage_done(name):
+            problem = stage_output_problem(name, store, output)
+            if problem is None:
+                continue
+            log.warning("%s: %s: running it again", name, problem)
+            store.forget_stages([later for later, *_ in stages[k:]])
         mark = time.perf_counter()
         info = ray.get(ray.remote(**options)(task).remote(*args))
         if name == "recon" and not info.get("faces"):
@@ -118,6 +122,29 @@ def reconstruct(store_path: Path, out_dir: Path, recon: dict, ray_cfg, progress:
         seconds[key] = time.perf_counter() - mark
         log.info("%s: %s (%.1f s)", name, ", ".join(f"{k} {v}" for k, v in info.items()), seconds[key])
     return seconds
+
+
+def stage_output_problem(name: str, store: RunStore, output: Path | None) -> str | None:
+    """Why a finished reconstruction stage's output cannot be used (missing, unreadable, empty), or None:
+    a resume checks the data, not only the stage marker."""
+    if output is not None and not output.is_file():
+        return f"{output} is missing"
+    try:
+        if name == "gs_fit":
+            gaussians = read_gaussians_ply(output)
+            if len(gaussians.means) == 0 or not bool(gaussians.means.isfinite().all()):
+                return f"{output} holds no (finite) Gaussians"
+        elif name == "gs_views":
+            if store.views() is None:
+                return "the rendered views are missing from the store"
+        elif name == "recon":
+            import trimesh
+
+            if len(trimesh.load(output, force="mesh").faces) == 0:
+                return f"{output} has no faces"
+    except Exception as exc:  # a truncated file or chunk: any decoder error means "do it again"
+        return f"{output or 'the stored views'} cannot be read ({type(exc).__name__}: {str(exc)[:80]})"
+    return None
 
 
 def _mask_frames(store: RunStore, count: int = 6) -> list[int]:

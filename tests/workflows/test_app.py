@@ -87,6 +87,21 @@ def test_gaussian_route_resumes_without_redoing_finished_stages(tmp_path):
     assert (out / "gaussians.ply").stat().st_mtime_ns == fitted and (out / "mesh.ply").is_file()
     timings = json.loads((out / "timings.json").read_text())["stages_s"]
     assert "recon_s" in timings and "report_s" in timings
+    # The markers say done, the data says otherwise: a truncated gaussians.ply is fitted again (and the
+    # views and mesh built from it redone), a lost views chunk is rendered again.
+    ply = (out / "gaussians.ply").read_bytes()
+    (out / "gaussians.ply").write_bytes(ply[: len(ply) // 2])
+    healed = run_gtr("demo", f"output={out}", *SHORT, *small, cwd=tmp_path)
+    log = healed.stderr + healed.stdout
+    assert "gs_fit: " in log and "cannot be read" in log and "running it again" in log
+    assert "gs_views: views" in log and "recon: vertices" in log
+    assert (out / "gaussians.ply").read_bytes() == ply  # the same fit, byte for byte
+    chunk = next(p for p in sorted((out / "run.zarr" / "views" / "rgb").rglob("*")) if p.is_file())
+    chunk.write_bytes(chunk.read_bytes()[:10])
+    healed = run_gtr("demo", f"output={out}", *SHORT, *small, cwd=tmp_path)
+    log = healed.stderr + healed.stdout
+    assert "gs_fit:" not in log  # the Gaussians were fine: not fitted again
+    assert "gs_views: the stored views cannot be read" in log and "gs_views: views" in log
 
 
 def test_multirun_sweep(tmp_path):

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 GTR = str(Path(sys.executable).with_name("gtr"))
 
 
@@ -57,16 +59,19 @@ def test_heldout_protocol_tables_baselines_and_resume(tmp_path):
     out = tmp_path / "heldout"
     command = [GTR, "bench", "--split", "heldout", "--out", str(out), "--objects", "drill", "--noise", "none",
                "--frames", "12", "--turn-deg", "40", "--tilt-deg", "10", "--width", "240", "--height", "180",
-               "--max-seeds", "1"]
+               "--max-seeds", "1", "--masks", "per_frame,first"]
     proc = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     table = (out / "heldout.md").read_text()
-    for method in ("| gtr |", "| open3d RGB-D odometry |", "| open3d point-to-plane ICP |"):
+    for method in ("| gtr |", "| gtr [first mask] |", "| open3d RGB-D odometry |", "| open3d point-to-plane ICP |"):
         assert method in table
     assert "seeds 2000–2000" in table and (out / "heldout.png").is_file()
     rows = json.loads((out / "heldout.json").read_text())["heldout"]
     gtr_row = next(r for r in rows if r["method"] == "gtr")
     assert gtr_row["R_err_deg"] < 2.0 and gtr_row["CD_mm"] is not None and 0 < gtr_row["confidence_median"] <= 1
+    first = next(r for r in rows if r["method"] == "gtr [first mask]")  # frame 0's mask only, the rest propagated
+    assert len(first["mask_IoU"]) == 11 and np.nanmedian(first["mask_IoU"]) > 0.9 and first["R_err_deg"] < 2.0
+    assert "mask_IoU" not in gtr_row
     info = json.loads(next((out / "data").iterdir()).joinpath("synth.json").read_text())
     assert info["spec"]["variety"] == "random" and info["scene"]["table"]
     again = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=tmp_path)
