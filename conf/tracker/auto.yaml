@@ -31,9 +31,10 @@ first_mask_only: false          # ignore the input's masks after frame 0 (propag
 max_hidden_share: 0.5           # an occluder hides more of the expected silhouette: no keyframe (flag occluded)
 propagation:                    # masks of frames without one (gtr.tracking.occlusion.PropagationConfig)
   grow_px: 12                   # band around the model silhouette the object may move / grow into
-  surface_tol_m: 0.02           # object: depth within this of the model surface
+  surface_tol_m: 0.05           # object: at most this far behind the farthest model surface around it
   occluder_margin_m: 0.015      # occluder: depth this much in front of the nearest model surface
   occluder_min_px: 30
+  occluder_clearance_px: 0      # object pixels kept this far from the occluder (0: only off it)
   plane_tol_m: 0.005            # support plane (fitted around the first mask): never object
   plane_min_share: 0.2
   plane_ring_px: 30

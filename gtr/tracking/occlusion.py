@@ -24,9 +24,10 @@ class PropagationConfig:
     """Thresholds of :func:`propagate_masks` (metres, pixels)."""
 
     grow_px: int = 12                   # band around the model silhouette the object may move / grow into
-    surface_tol_m: float = 0.02         # object: observed depth within this of the model surface
+    surface_tol_m: float = 0.05         # object: at most this far behind the farthest model surface around it
     occluder_margin_m: float = 0.015    # occluder: observed depth this much in front of the model surface
     occluder_min_px: int = 30           # smaller in-front blobs are noise, not an occluder
+    occluder_clearance_px: int = 0      # object pixels kept this far from the occluder (0: only off it)
     plane_tol_m: float = 0.005          # support plane: pixels within this of it are not object
     plane_min_share: float = 0.2        # ... the plane holds this share of a ring around the first mask
     plane_ring_px: int = 30             # ... ring width outside the band
@@ -192,7 +193,10 @@ def _propagate_in(depth_m: np.ndarray, K: np.ndarray, points_obj: np.ndarray, ob
     candidate = band & valid & ~in_front & (depth_m <= far + cfg.surface_tol_m)
     if support_plane is not None:  # the table: never object (nor, once fused, part of the model)
         candidate &= ~(_plane_distance(depth_m, K, support_plane, candidate) < cfg.plane_tol_m)
-    candidate &= ~_dilate(occluder, 2)
+    if cfg.occluder_clearance_px:
+        candidate &= ~_dilate(occluder, cfg.occluder_clearance_px)
+    else:
+        candidate &= ~occluder
     return _components_on_model(candidate, expected, cfg), occluder, expected
 
 
