@@ -27,6 +27,9 @@ relocalise_candidates: 4
 velocity_window: 5
 min_keyframe_pixels: 200
 relocalise_max_deviation_deg: 15.0
+occluder_track_clearance_px: 8  # with an occluder in view: matches this close to it are dropped (tracks end) ...
+surprise_deg: 8.0               # ... and a registration this far from the predicted motion ...
+surprise_min_inliers: 16        # ... needs this many inliers, else the frame has no answer
 first_mask_only: false          # ignore the input's masks after frame 0 (propagate them all)
 max_hidden_share: 0.5           # an occluder hides more of the expected silhouette: no keyframe (flag occluded)
 propagation:                    # masks of frames without one (gtr.tracking.occlusion.PropagationConfig)

@@ -79,8 +79,8 @@ def find_support_plane(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray,
     ``plane_min_share`` of it, the nearest one that every object point lies on one side of, within
     ``support_gap_m``; None when there is none (a hand-held object). The camera is static, so one
     frame's plane holds for the sequence."""
-    inner = _dilate(mask, cfg.grow_px)
-    ring = _dilate(inner, cfg.plane_ring_px) & ~inner & (depth_m > 0)
+    inner = dilate_mask(mask, cfg.grow_px)
+    ring = dilate_mask(inner, cfg.plane_ring_px) & ~inner & (depth_m > 0)
     ring_points = _pixels_to_points(depth_m, K, ring, 4000)
     object_points = _pixels_to_points(depth_m, K, mask & (depth_m > 0), 2000)
     if len(ring_points) < 200 or len(object_points) < 20:
@@ -178,7 +178,7 @@ def _propagate_in(depth_m: np.ndarray, K: np.ndarray, points_obj: np.ndarray, ob
     expected = np.isfinite(model)
     if not expected.any():
         return expected, expected.copy(), expected.copy()
-    band = _dilate(expected, cfg.grow_px)
+    band = dilate_mask(expected, cfg.grow_px)
     kernel = np.ones((2 * cfg.grow_px + 1, 2 * cfg.grow_px + 1), np.uint8)  # square: separable, fast
     finite = np.where(expected, model, 1e3).astype(np.float32)
     near = -cv2.dilate(-finite, kernel, borderType=cv2.BORDER_REPLICATE)  # nearest model depth around
@@ -194,7 +194,7 @@ def _propagate_in(depth_m: np.ndarray, K: np.ndarray, points_obj: np.ndarray, ob
     if support_plane is not None:  # the table: never object (nor, once fused, part of the model)
         candidate &= ~(_plane_distance(depth_m, K, support_plane, candidate) < cfg.plane_tol_m)
     if cfg.occluder_clearance_px:
-        candidate &= ~_dilate(occluder, cfg.occluder_clearance_px)
+        candidate &= ~dilate_mask(occluder, cfg.occluder_clearance_px)
     else:
         candidate &= ~occluder
     return _components_on_model(candidate, expected, cfg), occluder, expected
@@ -204,7 +204,7 @@ def _disc(radius_px: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius_px + 1, 2 * radius_px + 1))
 
 
-def _dilate(mask: np.ndarray, radius_px: int) -> np.ndarray:
+def dilate_mask(mask: np.ndarray, radius_px: int) -> np.ndarray:
     """Binary dilation by a disc of ``radius_px`` (a distance transform: one pass whatever the radius);
     outside the image counts as empty."""
     if not mask.any():

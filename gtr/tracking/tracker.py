@@ -37,7 +37,7 @@ from gtr.tracking.direct import (GeometricTarget, PhotometricTarget, align, blin
                                  photometric_image, sample_target, spin_scan, unobservable_anchor)
 from gtr.tracking.geometry3d import (ObjectModel, associate, frame_cloud, geometric_complexity, geometric_fit,
                                      icp_to_model, lift, view_cosines)
-from gtr.tracking.occlusion import PropagationConfig, find_support_plane, propagate_masks
+from gtr.tracking.occlusion import PropagationConfig, dilate_mask, find_support_plane, propagate_masks
 from gtr.tracking.matching import DenseMatcher, match_descriptors, track_points
 from gtr.tracking.print_image import mask_box, print_image, static_background
 from gtr.tracking.registration import register
@@ -103,6 +103,10 @@ class TrackerConfig:
     min_keyframe_pixels: int = 200          # a frame with less masked depth never becomes a keyframe
     min_object_pixels: int = 100            # a frame with less masked depth is absent (object out of view) ...
     min_propagated_share: float = 0.25      # ... and so is a propagated mask under this share of the last keyframe's
+    occluder_track_clearance_px: int = 8    # with an occluder in view: matches this close to it are dropped
+                                            # (their tracks end), and a registration ...
+    surprise_deg: float = 8.0               # ... this far from the predicted motion ...
+    surprise_min_inliers: int = 16          # ... needs this many inliers, else the frame has no answer
     first_mask_only: bool = False           # ignore given masks after frame 0 (propagate them all)
     max_hidden_share: float = 0.5           # a frame whose expected silhouette an occluder hides more of: no keyframe
     propagation: PropagationConfig = field(default_factory=PropagationConfig)  # masks of frames without one
@@ -464,7 +468,13 @@ class OnlineTracker:
         h, w = frame.mask.shape
         cu = np.clip(np.round(cur_px[:, 0]).astype(int), 0, w - 1)
         cv_ = np.clip(np.round(cur_px[:, 1]).astype(int), 0, h - 1)
-        good = ok_src & ok_dst & frame.mask[cv_, cu]
+        on_object = frame.mask[cv_, cu]
+        occluded = frame.occluder is not None and bool(frame.occluder.any())
+        if occluded:  # a window over the occluder follows it; a track it covered follows it when it leaves
+            on_object &= ~dilate_mask(frame.occluder, cfg.occluder_track_clearance_px)[cv_, cu]
+            if not dense:
+                self.chain_alive &= on_object
+        good = ok_src & ok_dst & on_object
         if cfg.min_view_cosine > 0:
             good[good] &= (view_cosines(ref_px[good], kf.depth_m, self.K) >= cfg.min_view_cosine) & \
                 (view_cosines(cur_px[good], frame.depth_m, self.K) >= cfg.min_view_cosine)
@@ -476,6 +486,9 @@ class OnlineTracker:
         frame.timings["solve"] = (time.perf_counter() - mark) * 1000
         if solved is None:
             return None, visibility
+        if occluded and len(solved[1]) < cfg.surprise_min_inliers and geodesic_deg(
+                solved[0][:3, :3], (predicted @ invert_pose(kf.ob_in_cam))[:3, :3]) > cfg.surprise_deg:
+            return None, visibility  # behind an occluder, far from the prediction on thin support: no answer
         pose = solved[0] @ kf.ob_in_cam
         if not self._plausible(pose):
             return None, visibility
