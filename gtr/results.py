@@ -17,7 +17,7 @@ FLAG_GS_REJECTED = 128      # 3DGS render-and-compare ran but its correction was
 FLAG_GEOMETRY_OVERRULED = 256  # a lost / re-localised pose fitted the model worse than ICP from the prediction
 FLAG_COAST_STOPPED = 512    # lost, and the visible motion changed in the streak: the blind rotation no longer coasts
 FLAG_ABSENT = 1024          # the object is not in view (too few masked depth pixels): the pose is held
-FLAG_OCCLUDED = 2048        # an occluder hides more than ``max_hidden_share`` of the object: no keyframe
+FLAG_OCCLUDED = 2048        # an occluder hides more than ``occluded_share`` of the expected silhouette
 
 FLAG_NAMES = {FLAG_LOW_TEXTURE: "low_texture", FLAG_MASK_PROPAGATED: "mask_propagated",
               FLAG_RELOCALISED: "relocalised", FLAG_LOST: "lost", FLAG_ICP_REJECTED: "icp_rejected",

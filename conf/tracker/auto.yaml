@@ -31,7 +31,8 @@ occluder_track_clearance_px: 8  # with an occluder in view: matches this close t
 surprise_deg: 8.0               # ... and a registration this far from the predicted motion ...
 surprise_min_inliers: 16        # ... needs this many inliers, else the frame has no answer
 first_mask_only: false          # ignore the input's masks after frame 0 (propagate them all)
-max_hidden_share: 0.5           # an occluder hides more of the expected silhouette: no keyframe (flag occluded)
+occluded_share: 0.5             # an occluder hides more of the expected silhouette: flag occluded
+max_hidden_share: 1.0           # ... more than this: no keyframe (1 = off; 0.5 measured worse on dev)
 propagation:                    # masks of frames without one (gtr.tracking.occlusion.PropagationConfig)
   grow_px: 12                   # band around the model silhouette the object may move / grow into
   surface_tol_m: 0.05           # object: at most this far behind the farthest model surface around it

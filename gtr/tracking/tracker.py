@@ -108,7 +108,8 @@ class TrackerConfig:
     surprise_deg: float = 8.0               # ... this far from the predicted motion ...
     surprise_min_inliers: int = 16          # ... needs this many inliers, else the frame has no answer
     first_mask_only: bool = False           # ignore given masks after frame 0 (propagate them all)
-    max_hidden_share: float = 0.5           # a frame whose expected silhouette an occluder hides more of: no keyframe
+    occluded_share: float = 0.5             # an occluder hides more of the expected silhouette: flag occluded
+    max_hidden_share: float = 1.0           # ... more than this: no keyframe (1 = off; 0.5 measured worse on dev)
     propagation: PropagationConfig = field(default_factory=PropagationConfig)  # masks of frames without one
     velocity_window: int = 5                # poses averaged by the constant-velocity prediction
     lost_anchor: str = "unobservable"       # lost frames: hold the prediction in unobservable | all directions
@@ -274,8 +275,9 @@ class OnlineTracker:
                        or bool(frame.flags & (FLAG_LOST | FLAG_RELOCALISED)))
         if is_keyframe and np.count_nonzero(frame.mask & (frame.depth_m > 0)) < self.config.min_keyframe_pixels:
             is_keyframe = False  # nothing to learn from (no depth in the mask): keep the last keyframe
-        if occlusion.hidden_share > self.config.max_hidden_share:
+        if occlusion.hidden_share > self.config.occluded_share:
             frame.flags |= FLAG_OCCLUDED
+        if occlusion.hidden_share > self.config.max_hidden_share:
             is_keyframe = False  # mostly behind an occluder: the keyframe pool keeps a clearer view
         complexity = float("nan")
         if is_keyframe or self.config.refine_all_frames:
