@@ -241,7 +241,9 @@ class OnlineTracker:
         given = mask is not None and bool(mask.any()) and not self.config.first_mask_only
         occlusion = propagate_masks(depth_m, self.K, self.model.points, predicted, self.config.voxel_m,
                                     self.config.propagation, self.support_plane, occluder)
-        if not given:
+        if given:  # the object's own pixels are never occluder (a poor prediction puts them in front)
+            occlusion.occluder &= ~mask
+        else:
             mask = occlusion.object
             flags |= FLAG_MASK_PROPAGATED
         if self._out_of_view(depth_m, mask, given, np.count_nonzero(occlusion.expected & occlusion.occluder)):
