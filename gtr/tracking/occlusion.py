@@ -46,10 +46,15 @@ class PropagatedMasks:
     expected: np.ndarray
 
     @property
+    def hidden_px(self) -> int:
+        """Pixels of the expected silhouette covered by the occluder."""
+        return int(np.count_nonzero(self.expected & self.occluder))
+
+    @property
     def hidden_share(self) -> float:
         """Share of the expected silhouette covered by the occluder (0 = unoccluded)."""
         total = np.count_nonzero(self.expected)
-        return float(np.count_nonzero(self.expected & self.occluder) / total) if total else 0.0
+        return self.hidden_px / total if total else 0.0
 
 
 def render_model_depth(points_obj: np.ndarray, ob_in_cam: np.ndarray, K: np.ndarray, shape: tuple[int, int],

@@ -246,7 +246,7 @@ class OnlineTracker:
         else:
             mask = occlusion.object
             flags |= FLAG_MASK_PROPAGATED
-        if self._out_of_view(depth_m, mask, given, np.count_nonzero(occlusion.expected & occlusion.occluder)):
+        if self._out_of_view(depth_m, mask, given, occlusion.hidden_px):
             return self._absent(mask, flags, start, occlusion.occluder)
         returning = self._absent_streak
         if returning:
