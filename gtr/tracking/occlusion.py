@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 import open3d as o3d
 
-from gtr.geometry import transform_points
+from gtr.geometry import backproject, transform_points
 
 
 @dataclass(frozen=True)
@@ -57,13 +57,13 @@ class PropagatedMasks:
         return self.hidden_px / total if total else 0.0
 
 
-def render_model_depth(points_obj: np.ndarray, ob_in_cam: np.ndarray, K: np.ndarray, shape: tuple[int, int],
-                       spacing_m: float) -> np.ndarray:
-    """[H, W] float32 depth (metres, inf = no model) of the nearest model point per pixel, the gaps
-    between points (``spacing_m`` apart) closed by a minimum filter of their projected size."""
+def render_model_depth(points_cam: np.ndarray, K: np.ndarray, shape: tuple[int, int], spacing_m: float
+                       ) -> np.ndarray:
+    """[H, W] float32 depth (metres, inf = no model) of the nearest model point (camera frame, z > 0)
+    per pixel, the gaps between points (``spacing_m`` apart) closed by a minimum filter of their
+    projected size."""
     h, w = shape
-    points = transform_points(ob_in_cam, points_obj)
-    points = points[points[:, 2] > 1e-3]
+    points = points_cam
     near = np.full((h, w), np.inf, np.float32)
     if len(points) == 0:
         return near
@@ -86,8 +86,8 @@ def find_support_plane(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray,
     frame's plane holds for the sequence."""
     inner = dilate_mask(mask, cfg.grow_px)
     ring = dilate_mask(inner, cfg.plane_ring_px) & ~inner & (depth_m > 0)
-    ring_points = _pixels_to_points(depth_m, K, ring, 4000)
-    object_points = _pixels_to_points(depth_m, K, mask & (depth_m > 0), 2000)
+    ring_points = _subsample(backproject(depth_m, K, ring), 4000)
+    object_points = _subsample(backproject(depth_m, K, mask), 2000)
     if len(ring_points) < 200 or len(object_points) < 20:
         return None
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(ring_points))
@@ -108,23 +108,18 @@ def find_support_plane(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray,
     return best
 
 
-def _pixels_to_points(depth_m: np.ndarray, K: np.ndarray, region: np.ndarray, at_most: int) -> np.ndarray:
-    """Camera-frame points [N, 3] of (at most ``at_most``, seeded) region pixels."""
-    v, u = np.nonzero(region)
-    if len(v) > at_most:
-        pick = np.random.default_rng(0).choice(len(v), at_most, replace=False)
-        v, u = v[pick], u[pick]
-    z = depth_m[v, u].astype(np.float64)
-    return np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
+def _subsample(points: np.ndarray, at_most: int) -> np.ndarray:
+    """At most ``at_most`` of the points (a seeded draw)."""
+    if len(points) <= at_most:
+        return points
+    return points[np.random.default_rng(0).choice(len(points), at_most, replace=False)]
 
 
 def _plane_distance(depth_m: np.ndarray, K: np.ndarray, plane: np.ndarray, region: np.ndarray) -> np.ndarray:
     """[H, W] |distance| (metres) of each region pixel's 3D point to the plane (inf outside the region)."""
     out = np.full(depth_m.shape, np.inf, np.float32)
-    v, u = np.nonzero(region)
-    z = depth_m[v, u].astype(np.float64)
-    x, y = (u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1]
-    out[v, u] = np.abs(plane[0] * x + plane[1] * y + plane[2] * z + plane[3]) / np.linalg.norm(plane[:3])
+    region = region & (depth_m > 0)
+    out[region] = np.abs(backproject(depth_m, K, region) @ plane[:3] + plane[3]) / np.linalg.norm(plane[:3])
     return out
 
 
@@ -140,14 +135,16 @@ def propagate_masks(depth_m: np.ndarray, K: np.ndarray, points_obj: np.ndarray, 
     h, w = depth_m.shape
     full = np.zeros((h, w), bool)
     result = PropagatedMasks(full, full.copy(), full.copy())
-    roi = _region_of_interest(points_obj, ob_in_cam, K, (h, w), cfg.grow_px + cfg.plane_ring_px)
+    points = transform_points(ob_in_cam, points_obj)
+    points = points[points[:, 2] > 1e-3]
+    roi = _region_of_interest(points, K, (h, w), cfg.grow_px + cfg.plane_ring_px)
     if roi is not None:
         (y0, y1), (x0, x1) = roi
         crop_K = K.copy()
         crop_K[0, 2] -= x0
         crop_K[1, 2] -= y0
-        crop = _propagate_in(depth_m[y0:y1, x0:x1].astype(np.float32), crop_K, points_obj, ob_in_cam, spacing_m,
-                             cfg, support_plane)
+        crop = _propagate_in(depth_m[y0:y1, x0:x1].astype(np.float32), crop_K, points, spacing_m, cfg,
+                             support_plane)
         for whole, part in zip((result.object, result.occluder, result.expected), crop):
             whole[y0:y1, x0:x1] = part
     if occluder_given is not None:
@@ -156,12 +153,10 @@ def propagate_masks(depth_m: np.ndarray, K: np.ndarray, points_obj: np.ndarray, 
     return result
 
 
-def _region_of_interest(points_obj: np.ndarray, ob_in_cam: np.ndarray, K: np.ndarray, shape: tuple[int, int],
-                        margin_px: int) -> tuple[tuple[int, int], tuple[int, int]] | None:
-    """((y0, y1), (x0, x1)): the model's projected bounding box grown by ``margin_px``, clipped to the
-    image; None when no model point projects into it."""
-    points = transform_points(ob_in_cam, points_obj)
-    points = points[points[:, 2] > 1e-3]
+def _region_of_interest(points: np.ndarray, K: np.ndarray, shape: tuple[int, int], margin_px: int
+                        ) -> tuple[tuple[int, int], tuple[int, int]] | None:
+    """((y0, y1), (x0, x1)): the projected bounding box of camera-frame points (z > 0) grown by
+    ``margin_px``, clipped to the image; None when no point projects into it."""
     if len(points) == 0:
         return None
     u = points[:, 0] / points[:, 2] * K[0, 0] + K[0, 2]
@@ -175,11 +170,11 @@ def _region_of_interest(points_obj: np.ndarray, ob_in_cam: np.ndarray, K: np.nda
     return (y0, y1), (x0, x1)
 
 
-def _propagate_in(depth_m: np.ndarray, K: np.ndarray, points_obj: np.ndarray, ob_in_cam: np.ndarray,
-                  spacing_m: float, cfg: PropagationConfig, support_plane: np.ndarray | None
+def _propagate_in(depth_m: np.ndarray, K: np.ndarray, points_cam: np.ndarray, spacing_m: float,
+                  cfg: PropagationConfig, support_plane: np.ndarray | None
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(object, occluder, expected) masks of one image region (``K`` is the region's intrinsics)."""
-    model = render_model_depth(points_obj, ob_in_cam, K, depth_m.shape, spacing_m)
+    model = render_model_depth(points_cam, K, depth_m.shape, spacing_m)
     expected = np.isfinite(model)
     if not expected.any():
         return expected, expected.copy(), expected.copy()
@@ -198,10 +193,7 @@ def _propagate_in(depth_m: np.ndarray, K: np.ndarray, points_obj: np.ndarray, ob
     candidate = band & valid & ~in_front & (depth_m <= far + cfg.surface_tol_m)
     if support_plane is not None:  # the table: never object (nor, once fused, part of the model)
         candidate &= ~(_plane_distance(depth_m, K, support_plane, candidate) < cfg.plane_tol_m)
-    if cfg.occluder_clearance_px:
-        candidate &= ~dilate_mask(occluder, cfg.occluder_clearance_px)
-    else:
-        candidate &= ~occluder
+    candidate &= ~dilate_mask(occluder, cfg.occluder_clearance_px)  # radius 0: the occluder itself
     return _components_on_model(candidate, expected, cfg), occluder, expected
 
 
