@@ -215,14 +215,24 @@ def run_case(case: Case, args, configs: list[tuple[str, list[str]]], baselines: 
 
 
 def mask_ious(seq: Sequence, masks: list[np.ndarray]) -> list[float]:
-    """IoU of the tracker's mask of each frame after the first with the sequence's (true, visible) mask;
-    NaN where both are empty."""
+    """IoU of the tracker's mask of each frame after the first with the true visible-object mask
+    (``masks_true/`` where the generator jittered ``masks/`` like a segmenter, else ``masks/``); NaN where
+    both are empty."""
     ious = []
     for i in range(1, len(seq)):
-        truth, used = seq.mask(i), masks[i]
+        truth, used = true_mask(seq, i), masks[i]
         union = np.count_nonzero(truth | used) if truth is not None and used is not None else 0
         ious.append(round(np.count_nonzero(truth & used) / union, 4) if union else float("nan"))
     return ious
+
+
+def true_mask(seq: Sequence, index: int) -> np.ndarray | None:
+    """Frame ``index``'s exact visible-object mask: ``masks_true/<id>.png`` when the generator wrote one
+    (``noise=real`` jitters ``masks/``), else the sequence's own mask."""
+    path = seq.root / "masks_true" / f"{seq.frame_ids[index]}.png"
+    if path.is_file():
+        return cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) > 0
+    return seq.mask(index)
 
 
 def _stats(values: list[float]) -> tuple[float, float, float]:

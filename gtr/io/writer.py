@@ -39,6 +39,13 @@ class SequenceWriter:
             np.savetxt(self.root / "annotated_poses" / f"{frame_id}.txt", ob_in_cam, fmt="%.10f")
 
 
+    def write_true_mask(self, frame_id: str, mask: np.ndarray) -> None:
+        """``masks_true/<id>.png``: the exact visible-object mask of a synthetic frame whose ``masks/`` entry
+        was jittered like a segmenter's (uint8, 255 = object); evaluation only, the reader ignores it."""
+        folder = self.root / "masks_true"
+        folder.mkdir(exist_ok=True)
+        cv2.imwrite(str(folder / f"{frame_id}.png"), mask.astype(np.uint8) * 255, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+
     def write_occluder_mask(self, frame_id: str, occluder: np.ndarray) -> None:
         """``masks_occluder/<id>.png``: pixels of an occluder in front of the object (uint8, 255 = occluder)."""
         folder = self.root / "masks_occluder"

@@ -92,7 +92,9 @@ def generate_sequence(spec: SynthSpec, out_dir: str | Path, progress: bool = Tru
             rgb = noisy_rgb(rgb, noise_rng)
             depth = noisy_depth(depth, noise_rng)
             # Frame 0's mask stays exact-ish (a user draws it); later masks jitter like a segmenter's.
-            mask = jitter_mask(mask, noise_rng) if index > 0 else mask
+            if index > 0:
+                writer.write_true_mask(frame_name(index), mask)
+                mask = jitter_mask(mask, noise_rng)
         writer.write(frame_name(index), (rgb * 255.0 + 0.5).astype(np.uint8), to_depth_mm(depth), mask, poses[index])
     mesh = obj.mesh.copy()
     mesh.visual.vertex_colors = obj.vertex_colours()

@@ -70,6 +70,11 @@ def test_realistic_noise(tmp_path):
     assert 0.001 < dropped.mean() < 0.05  # edge dropout and speckle holes
     assert clean.mask(1).sum() != noisy.mask(1).sum()  # jittered mask
     np.testing.assert_array_equal(clean.mask(0), noisy.mask(0))  # the user's first mask stays exact
+    # The exact masks of the jittered frames are kept for evaluation (the bench's mask IoU).
+    from workflows.heldout import true_mask
+    assert not (noisy.root / "masks_true" / f"{noisy.frame_ids[0]}.png").exists()
+    np.testing.assert_array_equal(true_mask(noisy, 1), clean.mask(1))
+    np.testing.assert_array_equal(true_mask(clean, 1), clean.mask(1))
     rgb_diff = np.abs(noisy.rgb(1).astype(int) - clean.rgb(1).astype(int))
     assert 1.0 < rgb_diff.mean() < 12.0
 
