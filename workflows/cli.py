@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 from pathlib import Path
 
 from gtr.errors import GtrError
@@ -103,6 +104,24 @@ def status_details(store, full: bool = False) -> str:
     return "\n".join(lines)
 
 
+def output_problem(overrides: list[str]) -> str | None:
+    """Why a single run could not write its ``output=`` folder (created here when missing, as Hydra would),
+    or None. Sweeps (``-m``) and interpolated paths are left to Hydra."""
+    if "-m" in overrides or "--multirun" in overrides:
+        return None
+    values = [a.split("=", 1)[1] for a in overrides if a.startswith("output=")]
+    if not values or "${" in values[-1] or not values[-1]:
+        return None
+    folder = Path(values[-1]).expanduser()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as error:
+        return f"output={values[-1]}: cannot write the run folder there ({error.strerror or error})"
+    return None
+
+
 def main() -> None:
     argv = sys.argv[1:]
     if argv and argv[0] == "bench":
@@ -122,6 +141,10 @@ def main() -> None:
             sys.exit(2)
     if argv and argv[0] == "demo":
         sys.argv = [sys.argv[0], "input=demo", *argv[1:]]
+    problem = output_problem(sys.argv[1:])
+    if problem is not None:
+        print(f"gtr: error: {problem}", file=sys.stderr)
+        sys.exit(2)
     from workflows.app import hydra_main
 
     hydra_main()

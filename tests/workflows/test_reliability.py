@@ -105,6 +105,18 @@ def test_an_empty_input_is_one_error_line(tmp_path):
                                                    "e.g. input=path/to/seq"
 
 
+def test_an_output_folder_that_cannot_be_written_is_one_error_line(tmp_path):
+    """A file in the way, a path the system refuses (as root a chmod'ed folder is still writable, so
+    /proc stands in for a read-only place): one line naming ``output=``, exit 2, no Hydra traceback."""
+    (tmp_path / "a_file").write_text("x")
+    for output, reason in ((tmp_path / "a_file" / "run", "Not a directory"), ("/proc/gtr_run", "")):
+        proc = subprocess.run([GTR, "input=demo", f"output={output}", "progress=false"], cwd=tmp_path,
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+        line = proc.stderr.strip().splitlines()[-1]
+        assert line.startswith(f"gtr: error: output={output}: cannot write the run folder there") and reason in line
+
+
 def test_too_few_keyframes_is_one_error_line_and_no_empty_mesh(tmp_path):
     """A 2-frame sequence once ended in a traceback and a 'done' stage with an empty mesh.ply."""
     out = tmp_path / "run"
