@@ -78,6 +78,30 @@ def backproject(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray | None = No
     return np.stack([x, y, z], axis=1)
 
 
+def lift(points_px: np.ndarray, depth_m: np.ndarray, K: np.ndarray, max_step_m: float = 0.01
+         ) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame 3D points [N, 3] of sub-pixel positions [N, 2] and a validity mask [N].
+
+    Depth is interpolated bilinearly from the four surrounding pixels (on slanted surfaces rounding to
+    the nearest pixel costs millimetres); a point is valid when those four depths are > 0 and span
+    less than ``max_step_m`` (no depth edge under it).
+    """
+    h, w = depth_m.shape
+    u = np.clip(points_px[:, 0].astype(np.float64), 0, w - 1.001)
+    v = np.clip(points_px[:, 1].astype(np.float64), 0, h - 1.001)
+    u0 = np.floor(u).astype(int)
+    v0 = np.floor(v).astype(int)
+    fu, fv = u - u0, v - v0
+    d00, d01 = depth_m[v0, u0], depth_m[v0, u0 + 1]
+    d10, d11 = depth_m[v0 + 1, u0], depth_m[v0 + 1, u0 + 1]
+    corners = np.stack([d00, d01, d10, d11], axis=1).astype(np.float64)
+    valid = (corners > 0).all(axis=1) & ((corners.max(axis=1) - corners.min(axis=1)) < max_step_m)
+    z = (d00 * (1 - fu) + d01 * fu) * (1 - fv) + (d10 * (1 - fu) + d11 * fu) * fv
+    x = (u - K[0, 2]) * z / K[0, 0]
+    y = (v - K[1, 2]) * z / K[1, 1]
+    return np.stack([x, y, z], axis=1), valid
+
+
 def project(points_cam: np.ndarray, K: np.ndarray) -> np.ndarray:
     """Pixel coordinates [N, 2] (u, v) of camera-frame points [N, 3] with z > 0."""
     z = points_cam[:, 2]

@@ -12,6 +12,8 @@ from dataclasses import dataclass, fields
 import numpy as np
 import torch
 
+from gtr.geometry import lift
+
 SH_C0 = 0.28209479177387814  # the degree-0 real spherical harmonic, 1 / (2 sqrt(pi))
 SH_REST = 15                 # coefficients of degrees 1..3 per colour channel
 
@@ -142,8 +144,6 @@ def quat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 def surface_normals(u: np.ndarray, v: np.ndarray, depth_m: np.ndarray, K: np.ndarray, step_px: int = 2
                     ) -> tuple[np.ndarray, np.ndarray]:
     """Camera-frame unit normals [N, 3] (facing the camera) from depth differences, and their |cos| to the ray."""
-    from gtr.tracking.geometry3d import lift
-
     px = np.stack([u, v], 1).astype(np.float32)
     offsets = np.array([[step_px, 0], [-step_px, 0], [0, step_px], [0, -step_px]], np.float32)
     xyz = [lift(px + o, depth_m, K)[0] for o in offsets]
