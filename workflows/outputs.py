@@ -6,6 +6,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from gtr.metrics.report import write_pose_folder
 from gtr.results import FLAG_NAMES, flag_names
@@ -28,6 +29,10 @@ def write_pose_outputs(store_path: str, out_dir: str) -> dict:
         for name in flag_names(int(value)):
             counts[name] = counts.get(name, 0) + 1
     write_frame_table(out / "frames.csv", store)
+    write_tum_trajectory(out / "trajectory_tum.txt", store.frame_ids, poses)
+    gt = store.gt_poses()
+    if gt is not None:
+        write_tum_trajectory(out / "gt_tum.txt", store.frame_ids, gt)
     write_mask_folders(out, store)
     timings = store.group["results/timings_ms"]
     per_stage = {name: float(np.nanmedian(timings[name][...])) for name, _ in timings.arrays()}
@@ -65,6 +70,19 @@ def write_frame_table(path: Path, store: RunStore) -> None:
         bits = [str(int(bool(flags[i] & bit))) for bit in FLAG_NAMES]
         lines.append(",".join([frame_id, str(int(keyframe[i])), _number(confidence[i]), *bits,
                                _number(appearance[i]), _number(geometric[i])]))
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_tum_trajectory(path: Path, frame_ids: list[str], poses: np.ndarray, fps: float = 30.0) -> None:
+    """The object-in-camera poses as a TUM trajectory (``timestamp tx ty tz qx qy qz qw``, metres; what
+    ``evo_traj tum`` / ``evo_ape tum`` read). The folder layout has no timestamps: a frame's is its index
+    / ``fps`` seconds (numeric frame ids keep their own gaps)."""
+    numeric = all(f.isdigit() for f in frame_ids)
+    stamps = np.array([int(f) for f in frame_ids] if numeric else range(len(frame_ids)), np.float64) / fps
+    quaternions = Rotation.from_matrix(np.asarray(poses)[:, :3, :3]).as_quat()  # x, y, z, w
+    lines = ["# gtr object-in-camera poses (OpenCV camera): timestamp tx ty tz qx qy qz qw"]
+    for stamp, pose, quat in zip(stamps, poses, quaternions):
+        lines.append(" ".join(f"{v:.9f}" for v in (stamp, *pose[:3, 3], *quat)))
     path.write_text("\n".join(lines) + "\n")
 
 

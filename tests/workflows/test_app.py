@@ -57,6 +57,10 @@ def test_demo_run_tracks_through_ray_and_resumes(tmp_path):
     assert "lost" in header and "geometry_overruled" in header
     confidence = [float(row.split(",")[2]) for row in table[1:]]
     assert confidence[0] == 1.0 and np.median(confidence) > 0.8, confidence
+    tum = np.loadtxt(out / "trajectory_tum.txt")  # evo's TUM format: t tx ty tz qx qy qz qw
+    assert tum.shape == (16, 8) and np.allclose(np.diff(tum[:, 0]), 1 / 30)
+    np.testing.assert_allclose(tum[5, 1:4], np.loadtxt(out / "ob_in_cam" / "000005.txt")[:3, 3], atol=1e-8)
+    np.testing.assert_allclose(np.loadtxt(out / "gt_tum.txt")[:, 1:4], store.gt_poses()[:, :3, 3], atol=1e-8)
     before = (out / "timings.json").read_bytes()
     again = run_gtr("demo", f"output={out}", *SHORT, cwd=tmp_path)
     log = again.stderr + again.stdout
