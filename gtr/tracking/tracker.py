@@ -41,6 +41,7 @@ from gtr.tracking.occlusion import PropagationConfig, dilate_mask, find_support_
 from gtr.tracking.matching import DenseMatcher, match_descriptors, track_points
 from gtr.tracking.print_image import mask_box, print_image, static_background
 from gtr.tracking.registration import register
+from gtr.tracking.shadows import lighting_changes
 from gtr.splat.keyframes import KeyframeSplats, SplatRefineConfig
 from gtr.pgo.graph import EdgeMatches, optimise_pose_graph
 from gtr.pgo.loop import LoopDetector, PGOConfig
@@ -69,6 +70,7 @@ class TrackerConfig:
     min_silhouette_px: float = 6.0
     min_eigen_ratio: float = 0.15
     min_motion_information: float = 0.1     # drop tracks whose texture cannot see their predicted motion
+    dense_min_motion_information: float = 0.0  # ... and dense matches likewise (0 = keep them all)
     min_view_cosine: float = 0.5            # drop tracks on surfaces seen more than 60° off-axis
     dense_step_px: int = 6
     voxel_m: float = 0.003
@@ -109,6 +111,10 @@ class TrackerConfig:
     surprise_deg: float = 8.0               # ... this far from the predicted motion ...
     surprise_min_inliers: int = 16          # ... needs this many inliers, else the frame has no answer
     first_mask_only: bool = False           # ignore given masks after frame 0 (propagate them all)
+    shadow_ratio: float = 0.0               # dense matches on pixels whose light changed since the keyframe by
+                                            # more than this ratio, colour kept (a moving shadow), are dropped (0 = off)
+    shadow_chroma_tol: float = 0.03         # ... chromaticity change below this counts as "colour kept"
+    shadow_dilate_px: int = 4               # ... and matches this close to them are dropped too
     occluded_share: float = 0.5             # an occluder hides more of the expected silhouette: flag occluded
     max_hidden_share: float = 1.0           # ... more than this: no keyframe (1 = off; 0.5 measured worse on dev)
     propagation: PropagationConfig = field(default_factory=PropagationConfig)  # masks of frames without one
@@ -168,6 +174,7 @@ class Keyframe:
     edge: EdgeMatches | None = None  # tracked matches from the previous keyframe (nodes: keyframe list indices)
     gray: np.ndarray | None = None                # kept for the static background of print images
     spin_target: PhotometricTarget | None = None  # samples of its print image (spin scan)
+    rgb: np.ndarray | None = None                 # kept when moving shadows are looked for (shadow_ratio > 0)
 
 
 @dataclass
@@ -454,6 +461,10 @@ class OnlineTracker:
             frame.flags |= FLAG_DENSE
             ref_px, cur_px = self.dense.match(kf.dense_image, frame.dense_image, kf.mask)
             src, ok_src = lift(ref_px, kf.depth_m, self.K)
+            if cfg.dense_min_motion_information > 0 and len(ref_px):  # the aperture problem, as for tracks
+                predicted_px = project(transform_points(predicted @ invert_pose(kf.ob_in_cam), src), self.K)
+                ok_src &= motion_information(structure_tensors(kf.track_image, ref_px), predicted_px - ref_px) \
+                    >= cfg.dense_min_motion_information
             grid = max(int(np.count_nonzero(kf.mask)) // (cfg.dense_step_px ** 2), 1)
             visibility = min(len(ref_px) / grid, 1.0)
             self._reset_chain(kf)
@@ -485,6 +496,11 @@ class OnlineTracker:
             if not dense:
                 self.chain_alive &= on_object
         good = ok_src & ok_dst & on_object
+        if dense and cfg.shadow_ratio > 0 and kf.rgb is not None:  # a shadow's edge drags the dense flow
+            relit = lighting_changes(frame.rgb, frame.depth_m, frame.mask, kf.rgb, kf.mask, self.K,
+                                     predicted @ invert_pose(kf.ob_in_cam), cfg.shadow_ratio,
+                                     cfg.shadow_chroma_tol, cfg.shadow_dilate_px)
+            good &= ~relit[cv_, cu]
         if cfg.min_view_cosine > 0:
             good[good] &= (view_cosines(ref_px[good], kf.depth_m, self.K) >= cfg.min_view_cosine) & \
                 (view_cosines(cur_px[good], frame.depth_m, self.K) >= cfg.min_view_cosine)
@@ -988,6 +1004,8 @@ class OnlineTracker:
                       xyz, query_px, query_xyz, tensors,
                       sample_target(frame.photo_image, frame.depth_m, frame.mask, self.K, pose, cfg.photometric_points),
                       frame.low_texture, complexity, self._edge_to(frame, pose))
+        if cfg.shadow_ratio > 0:
+            kf.rgb = frame.rgb
         if cfg.spin_print_frames > 0 and cfg.spin_scan_deg > 0:
             kf.gray = frame.gray
             if frame.print_image is not None:
