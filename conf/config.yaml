@@ -15,6 +15,7 @@ input: ???
 output: runs/${now:%Y-%m-%d_%H-%M-%S}
 # Decode every image up front to catch corrupt files (turn off only for trusted, very long sequences).
 validate_images: true
+depth_scale: 0.001            # metres per unit of the input depth PNGs (1 mm: RealSense, Azure, Orbbec; TUM: 0.0002)
 # Where the real YCB meshes live (used by synth.object=ycb:NAME).
 ycb_dir: ${oc.env:GTR_YCB_DIR,../shared/data/ycb}
 progress: true

@@ -75,7 +75,8 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
     timings["input_s"] = time.perf_counter() - start
 
     mark = _stage("validation")
-    seq = open_sequence(seq_dir, check_images=bool(cfg.validate_images))
+    depth_scale = float(cfg.get("depth_scale", 0.001))
+    seq = open_sequence(seq_dir, check_images=bool(cfg.validate_images), depth_scale_m=depth_scale)
     for warning in seq.warnings:
         log.warning("%s", warning)
     timings["validate_s"] = time.perf_counter() - mark
@@ -90,7 +91,7 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
     mark = _stage("ingest")
     store_path = out_dir / "run.zarr"
     ingest = ray.remote(**remote_options(cfg.ray))(ingest_sequence)
-    result = ray.get(ingest.remote(str(seq.root), str(store_path), bool(cfg.progress)))
+    result = ray.get(ingest.remote(str(seq.root), str(store_path), bool(cfg.progress), depth_scale))
     timings["ingest_s"] = time.perf_counter() - mark
     log.info("ingest: %d frames written; store: %s", result["written"], result["status"])
 

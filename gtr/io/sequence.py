@@ -25,7 +25,9 @@ from gtr.errors import Problem, SequenceError
 
 RGB_SUFFIXES = (".png", ".jpg", ".jpeg")
 GT_MESH_FORMATS = ("ply", "obj", "stl", "off", "glb")  # gt_mesh.<ext>, the first found
-DEPTH_SCALE_MM = 1000.0  # depth PNG units per metre
+DEPTH_SCALE_MM = 1000.0  # millimetres per metre (the store and the writer keep uint16 mm)
+DEPTH_UNIT_M = 0.001     # metres per depth PNG unit unless told otherwise (RealSense, Azure, Orbbec: 1 mm)
+PLAUSIBLE_DEPTH_UNIT_M = (1e-5, 0.01)  # 0.01 mm .. 1 cm per unit
 # A median valid depth outside this range (in stored units) suggests wrong units:
 # below it the file is probably in metres or centimetres, above it probably in 1/10 mm.
 PLAUSIBLE_MEDIAN_MM = (100.0, 8000.0)
@@ -47,6 +49,7 @@ class Sequence:
     gt_mesh_path: Path | None
     warnings: list[Problem] = field(default_factory=list)
     occluder_paths: list[Path | None] = field(default_factory=list)
+    depth_scale_m: float = DEPTH_UNIT_M  # metres per depth PNG unit (1 mm; TUM: 1/5000 m)
 
     def __len__(self) -> int:
         return len(self.frame_ids)
@@ -57,12 +60,17 @@ class Sequence:
         return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
 
     def depth_mm(self, index: int) -> np.ndarray:
-        """[H, W] uint16 millimetres, 0 = invalid."""
-        return cv2.imread(str(self.depth_paths[index]), cv2.IMREAD_UNCHANGED)
+        """[H, W] uint16 millimetres (the PNG's units times ``depth_scale_m``, rounded), 0 = invalid."""
+        raw = cv2.imread(str(self.depth_paths[index]), cv2.IMREAD_UNCHANGED)
+        if self.depth_scale_m == DEPTH_UNIT_M:
+            return raw
+        return np.clip(np.round(raw * (self.depth_scale_m * DEPTH_SCALE_MM)), 0, 65535).astype(np.uint16)
 
     def depth_m(self, index: int) -> np.ndarray:
         """[H, W] float32 metres, 0 = invalid."""
-        return self.depth_mm(index).astype(np.float32) / DEPTH_SCALE_MM
+        raw = cv2.imread(str(self.depth_paths[index]), cv2.IMREAD_UNCHANGED)
+        return raw.astype(np.float32) * np.float32(self.depth_scale_m) if self.depth_scale_m != DEPTH_UNIT_M \
+            else raw.astype(np.float32) / DEPTH_SCALE_MM
 
     def mask(self, index: int) -> np.ndarray | None:
         """[H, W] bool object mask, or None where the frame has no mask file."""
@@ -148,15 +156,20 @@ def _stems(folder: Path, suffixes: tuple[str, ...]) -> dict[str, Path]:
     return {p.stem: p for p in sorted(folder.iterdir()) if p.suffix.lower() in suffixes and p.is_file()}
 
 
-def open_sequence(root: str | Path, check_images: bool = True) -> Sequence:
+def open_sequence(root: str | Path, check_images: bool = True, depth_scale_m: float = DEPTH_UNIT_M) -> Sequence:
     """Validate a sequence folder and return a lazily-reading ``Sequence``.
 
     With ``check_images`` every image is decoded once to catch corrupt files and size mismatches;
-    all problems are collected and raised together as one ``SequenceError``.
+    all problems are collected and raised together as one ``SequenceError``. ``depth_scale_m``: metres
+    per depth PNG unit (0.001 = millimetres; TUM RGB-D: 0.0002).
     """
     root = Path(root)
     if not root.is_dir():
         raise SequenceError([Problem(root, "sequence folder does not exist")])
+    low, high = PLAUSIBLE_DEPTH_UNIT_M
+    if not (np.isfinite(depth_scale_m) and low <= depth_scale_m <= high):
+        raise SequenceError([Problem(root / "depth", f"depth_scale {depth_scale_m!r} m per unit is implausible "
+                                                     f"(expected {low:g}..{high:g}; 0.001 = millimetres)")])
     problems: list[Problem] = []
     warnings: list[Problem] = []
     for sub in ("rgb", "depth", "masks"):
@@ -187,7 +200,7 @@ def open_sequence(root: str | Path, check_images: bool = True) -> Sequence:
     occluders = _stems(root / "masks_occluder", (".png", ".jpg")) if (root / "masks_occluder").is_dir() else {}
     occluders = {f: path for f, path in occluders.items() if f in rgb}
     if check_images and not problems:
-        height, width, image_problems, warnings = _check_images(frame_ids, rgb, depth, masks)
+        height, width, image_problems, warnings = _check_images(frame_ids, rgb, depth, masks, depth_scale_m)
         problems.extend(image_problems)
         if not problems:
             _check_occluders(occluders, height, width, problems)
@@ -225,6 +238,7 @@ def open_sequence(root: str | Path, check_images: bool = True) -> Sequence:
         gt_mesh_path=mesh if mesh.is_file() else None,
         warnings=warnings,
         occluder_paths=[occluders.get(f) for f in frame_ids],
+        depth_scale_m=float(depth_scale_m),
     )
 
 
@@ -260,7 +274,8 @@ def _check_pose_file(path: Path, problems: list[Problem]) -> None:
 
 
 def _check_images(
-    frame_ids: list[str], rgb: dict[str, Path], depth: dict[str, Path], masks: dict[str, Path]
+    frame_ids: list[str], rgb: dict[str, Path], depth: dict[str, Path], masks: dict[str, Path],
+    depth_scale_m: float = DEPTH_UNIT_M,
 ) -> tuple[int, int, list[Problem], list[Problem]]:
     problems: list[Problem] = []
     medians: list[float] = []
@@ -291,7 +306,7 @@ def _check_images(
             else:
                 valid = dep[dep > 0]
                 if valid.size:
-                    medians.append(float(np.median(valid)))
+                    medians.append(float(np.median(valid)) * depth_scale_m * DEPTH_SCALE_MM)  # in mm
         if fid in masks:
             mask = _read_image(masks[fid], problems)
             if mask is not None:
@@ -310,11 +325,14 @@ def _check_images(
     if medians:
         median = float(np.median(medians))
         low, high = PLAUSIBLE_MEDIAN_MM
+        scale = "" if depth_scale_m == DEPTH_UNIT_M else f" with depth_scale={depth_scale_m:g}"
         if median < low:
-            warnings.append(Problem(depth[frame_ids[0]].parent, f"median depth value {median:.0f} looks like "
-                                    "metres or centimetres, not millimetres (expected uint16 mm)"))
+            warnings.append(Problem(depth[frame_ids[0]].parent, f"median depth {median:.0f} mm{scale} looks like "
+                                    "metres or centimetres, not millimetres (expected uint16 mm, or set "
+                                    "depth_scale)"))
         elif median > high:
-            warnings.append(Problem(depth[frame_ids[0]].parent, f"median depth value {median:.0f} is over "
-                                    f"{high / 1000:.0f} m; it looks like 1/10 mm, not millimetres"))
+            warnings.append(Problem(depth[frame_ids[0]].parent, f"median depth {median:.0f} mm{scale} is over "
+                                    f"{high / 1000:.0f} m; it looks like finer units than millimetres (TUM: "
+                                    "depth_scale=0.0002)"))
     height, width = size if size else (0, 0)
     return height, width, problems, warnings

@@ -141,7 +141,31 @@ def test_depth_in_metres_warns(sequence_copy):
 def test_depth_in_tenth_mm_warns(sequence_copy):
     _rescale_depth(sequence_copy, 10.0)  # the wall at 1.1 m becomes 11000 units
     seq = open_sequence(sequence_copy)
-    assert len(seq.warnings) == 1 and "1/10 mm" in str(seq.warnings[0])
+    assert len(seq.warnings) == 1 and "finer units than millimetres" in str(seq.warnings[0])
+
+
+def test_depth_scale_reads_tum_units_in_metres_and_the_store_keeps_mm(sequence_copy, tmp_path):
+    """TUM RGB-D stores 5000 units per metre: with ``depth_scale=0.0002`` the depth is read right, no
+    warning (without it the object reads 5x too far, 2.5 m: plausible, so no warning can catch it); an
+    implausible scale is refused naming the depth folder."""
+    original = open_sequence(sequence_copy)
+    before_mm, before_m = original.depth_mm(3), original.depth_m(3)
+    _rescale_depth(sequence_copy, 5.0)
+    unscaled = open_sequence(sequence_copy).depth_m(3)
+    np.testing.assert_allclose(unscaled[before_m > 0], 5 * before_m[before_m > 0], rtol=1e-3)
+    tum = open_sequence(sequence_copy, depth_scale_m=0.0002)
+    assert tum.warnings == [] and tum.depth_mm(3).dtype == np.uint16
+    np.testing.assert_array_equal(tum.depth_mm(3), before_mm)
+    np.testing.assert_allclose(tum.depth_m(3), before_m, atol=1e-6)
+    from storage.store import RunStore
+    from workflows.ingest import ingest_sequence
+
+    ingest_sequence(str(sequence_copy), str(tmp_path / "run.zarr"), progress=False, depth_scale_m=0.0002)
+    np.testing.assert_allclose(RunStore.open(tmp_path / "run.zarr", mode="r").depth_m(3), before_m, atol=1e-6)
+    for bad in (0.0, -0.001, 1.0, float("nan")):
+        with pytest.raises(SequenceError) as info:
+            open_sequence(sequence_copy, depth_scale_m=bad)
+        assert str(info.value.problems[0]).startswith(str(sequence_copy / "depth")) and "implausible" in str(info.value)
 
 
 def test_bad_gt_pose_file(sequence_copy):
