@@ -11,7 +11,6 @@ photometric_points: 1500
 image_term_low_texture: false   # photometric term on low-texture frames too (measured worse: dev boxes)
 static_appearance_tol: 0.6      # low texture: drop keyframe samples the frame repeats at the same pixel
 spin_scan_deg: 8.0              # ... and search a symmetric object's spin over ± this on what changed
-spin_scan_extend_deg: 0.0       # widened where the lowest cost lies at the edge, up to this (0 = never)
 spin_scan_step_deg: 0.5
 spin_scan_min_gain: 0.1
 spin_scan_min_distinct: 0.3
@@ -33,7 +32,6 @@ lost_anchor: unobservable        # lost frames hold the prediction only in the d
 lost_observable_ratio: 0.05      # the geometry cannot see (eigenvalue share of JᵀJ below this), or in all
 coast_window: 25                 # unobservable: lost frames coast on the mean motion of this many poses
 coast_break_deg: 1.5             # a lost frame corrected by more than this outside the blind direction ends the coasting
-coast_rate_from_scans: false    # a lost frame whose print-image spin scan answered re-derives the coasted spin rate
 splat:
   mode: icp                     # icp | auto (when geometric complexity < complexity_threshold) | gs
   complexity_threshold: 0.008    # mean local curvature λ1/(λ1+λ2+λ3) of the keyframe's depth

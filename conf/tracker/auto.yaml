@@ -34,7 +34,7 @@ first_mask_only: false          # ignore the input's masks after frame 0 (propag
 dense_min_motion_information: 0.0  # dense matches whose texture cannot see their predicted motion are dropped (0 = off)
 shadow_ratio: 0.0               # dense matches where the light changed by more than this ratio (colour kept) are dropped (0 = off)
 shadow_chroma_tol: 0.03
-shadow_dilate_px: 4
+shadow_dilate_px: 8
 occluded_share: 0.5             # an occluder hides more of the expected silhouette: flag occluded
 max_hidden_share: 1.0           # ... more than this: no keyframe (1 = off; 0.5 measured worse on dev)
 propagation:                    # masks of frames without one (gtr.tracking.occlusion.PropagationConfig)

@@ -255,16 +255,14 @@ def spin_informative(pose: np.ndarray, K: np.ndarray, target: PhotometricTarget,
 
 def spin_scan(pose: np.ndarray, K: np.ndarray, target: PhotometricTarget, image: np.ndarray,
               axis: tuple[np.ndarray, np.ndarray], range_deg: float, step_deg: float, blur_px: float = 1.0,
-              min_gain: float = 0.1, min_distinct: float = 0.3, max_range_deg: float = 0.0
-              ) -> tuple[np.ndarray, float | None]:
+              min_gain: float = 0.1, min_distinct: float = 0.3) -> tuple[np.ndarray, float | None]:
     """Search the rotation about ``axis`` (unit direction, point; camera frame) over ±``range_deg`` for
     the lowest robust photometric cost of ``target`` warped into ``image`` (the frame's locally normalised
     image, blurred by ``blur_px``). A 1-D global search: the spin of a symmetric object has no
     geometric basin and its photometric one is narrow. Returns (pose, angle° applied), angle None when
     there is no answer: the start is kept unless the best angle lowers the cost by ``min_gain`` of the
     start's and lies ``min_distinct`` below the median over the scan (a flat curve — the mark out of
-    view, a periodic print — has no answer). A lowest cost at the edge of the range widens the search on
-    that side, by ``range_deg`` at a time, up to ``max_range_deg`` (0 = never): the minimum lies beyond."""
+    view, a periodic print — has no answer)."""
     from gtr.geometry import make_pose, rotation_about
 
     direction, point = axis
@@ -284,16 +282,8 @@ def spin_scan(pose: np.ndarray, K: np.ndarray, target: PhotometricTarget, image:
 
     angles = np.arange(-range_deg, range_deg + 1e-9, step_deg)
     costs = np.array([cost(a) for a in angles])
-    best = int(np.argmin(costs))
-    while best in (0, len(angles) - 1) and abs(angles[best]) + step_deg <= max_range_deg + 1e-9:
-        side = np.sign(angles[best])
-        reach = min(abs(angles[best]) + range_deg, max_range_deg)
-        more = side * np.arange(abs(angles[best]) + step_deg, reach + 1e-9, step_deg)
-        extra = np.array([cost(a) for a in more])
-        angles, costs = (np.concatenate([angles, more]), np.concatenate([costs, extra])) if side > 0 else \
-            (np.concatenate([more[::-1], angles]), np.concatenate([extra[::-1], costs]))
-        best = int(np.argmin(costs))
     start = cost(0.0)
+    best = int(np.argmin(costs))
     if costs[best] > (1.0 - min_gain) * start or costs[best] > (1.0 - min_distinct) * float(np.median(costs)):
         return pose, None
     angle = float(angles[best])

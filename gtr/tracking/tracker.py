@@ -84,7 +84,6 @@ class TrackerConfig:
     image_term_low_texture: bool = False    # keep the photometric term on low-texture frames
     static_appearance_tol: float = 0.6      # drop keyframe samples the frame repeats at the same pixel (0 = off)
     spin_scan_deg: float = 8.0              # low texture + a blind rotation: 1-D photometric search ± this (0 = off)
-    spin_scan_extend_deg: float = 0.0       # ... widened on the side where the lowest cost lies at its edge, up to this
     spin_scan_step_deg: float = 0.5
     spin_scan_min_gain: float = 0.1         # ... kept when it lowers the cost by this share of the start's
     spin_scan_min_distinct: float = 0.3     # ... and lies this share below the scan's median cost
@@ -114,7 +113,7 @@ class TrackerConfig:
     shadow_ratio: float = 0.0               # dense matches on pixels whose light changed since the keyframe by
                                             # more than this ratio, colour kept (a moving shadow), are dropped (0 = off)
     shadow_chroma_tol: float = 0.03         # ... chromaticity change below this counts as "colour kept"
-    shadow_dilate_px: int = 4               # ... and matches this close to them are dropped too
+    shadow_dilate_px: int = 8               # ... and matches this close to them are dropped too
     occluded_share: float = 0.5             # an occluder hides more of the expected silhouette: flag occluded
     max_hidden_share: float = 1.0           # ... more than this: no keyframe (1 = off; 0.5 measured worse on dev)
     propagation: PropagationConfig = field(default_factory=PropagationConfig)  # masks of frames without one
@@ -124,8 +123,6 @@ class TrackerConfig:
     coast_window: int = 25                  # ... unobservable: poses whose mean motion lost frames coast on
     coast_break_deg: float = 1.5            # ... a geometric correction above this outside the blind direction
                                             #     (the motion changed) stops the blind coasting (0 = never)
-    coast_rate_from_scans: bool = False     # ... a lost frame whose print-image spin scan answered re-derives
-                                            #     the coasted spin rate from the last coast_window poses
     relocalise_max_deviation_deg: float = 15.0
     refine_all_frames: bool = True          # ICP on every frame (the paper refines keyframes only)
     static_track_px: float = 1.0            # a track that moved less than this since its keyframe is "static"
@@ -197,7 +194,6 @@ class _Frame:
     blind_axis: np.ndarray | None = None   # unit camera-frame rotation axis the geometry could not see
     matches: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (kf px, kf depth m, frame px) used
     occluder: np.ndarray | None = None     # [H, W] bool: what lies in front of the object
-    print_answer: bool = False             # the print-image spin scan found a distinct answer on this frame
 
 
 class OnlineTracker:
@@ -331,8 +327,6 @@ class OnlineTracker:
                 frame.flags |= FLAG_COAST_STOPPED
             elif self._coasting is None:  # the longer window of tracked frames sets the coasting velocity
                 self._coasting = _mean_motion(self.history[:-1][-self.config.coast_window:])
-            elif self.config.coast_rate_from_scans and frame.print_answer:
-                self._coasting = (_mean_motion(self.history[-self.config.coast_window:])[0], self._coasting[1])
         else:
             self._coasting, self._coast_broken = None, False
         self.history = self.history[-self.history_length:]
@@ -681,7 +675,7 @@ class OnlineTracker:
         if frame.low_texture and cfg.spin_scan_deg > 0 and cfg.static_appearance_tol > 0:
             scan_target = drop_static_samples(keyframe.photometric, frame.photo_image, cfg.static_appearance_tol)
         corners = np.asarray(model.cloud.get_axis_aligned_bounding_box().get_box_points())
-        refined = start = pose
+        refined = pose
         for round_index, gate in enumerate(cfg.icp_distances_m):
             frame_idx, model_idx, fitness = associate(points, model, refined, gate)
             if fitness < cfg.icp_min_fitness or len(frame_idx) < 10:
@@ -711,19 +705,15 @@ class OnlineTracker:
                     frame.blind_axis = axis[0]
                     target, image, reference = self._spin_comparison(frame, refined, axis, keyframe, scan_target)
                     gain = cfg.spin_scan_min_gain if reference is None else cfg.spin_print_min_gain
-                    scanned, answer = spin_scan(refined, self.K, target, image, axis, cfg.spin_scan_deg,
+                    refined, _ = spin_scan(refined, self.K, target, image, axis, cfg.spin_scan_deg,
                                            cfg.spin_scan_step_deg, cfg.photometric_blur_px[-1], gain,
-                                           cfg.spin_scan_min_distinct, cfg.spin_scan_extend_deg)
-                    if cfg.spin_scan_extend_deg > 0:  # the scan's turn has its own gates: the limit judges the rest
-                        start = scanned @ invert_pose(refined) @ start
-                    refined = scanned
-                    frame.print_answer = answer is not None and reference is not None
+                                           cfg.spin_scan_min_distinct)
             result = align(refined, self.K, image_target, frame.photo_image, geometric, cfg.geometric_sigma_m,
                            levels, cfg.refine_iterations, anchors_obj=corners, anchor_points=anchor,
                            blind_anchor=blind)
             refined = result.ob_in_cam
-        correction_deg = geodesic_deg(refined[:3, :3], start[:3, :3])
-        correction_m = np.linalg.norm(refined[:3, 3] - start[:3, 3])
+        correction_deg = geodesic_deg(refined[:3, :3], pose[:3, :3])
+        correction_m = np.linalg.norm(refined[:3, 3] - pose[:3, 3])
         if correction_deg > cfg.icp_max_correction_deg or correction_m > cfg.icp_max_correction_m:
             frame.flags |= FLAG_ICP_REJECTED
             return pose
