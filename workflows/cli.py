@@ -7,6 +7,8 @@
     gtr convert kinect SRC DST                  slambook-style Kinect folder -> sequence layout
     gtr status RUN_DIR [--settings]             what the run store holds (for resuming), stage fingerprints
     gtr bench --out bench                       the benchmark table (multirun + odometry baseline)
+    gtr --version                               gtr's version
+    gtr input=SEQ --help                        every config group and key (Hydra's help)
 """
 
 from __future__ import annotations
@@ -124,6 +126,14 @@ def output_problem(overrides: list[str]) -> str | None:
 
 def main() -> None:
     argv = sys.argv[1:]
+    if argv and argv[0] in ("--version", "-V"):
+        from gtr import __version__
+
+        print(f"gtr {__version__}")
+        sys.exit(0)
+    if not argv or argv[0] in ("--help", "-h", "help"):
+        print(__doc__.strip())
+        sys.exit(0 if argv else 2)
     if argv and argv[0] == "bench":
         from workflows.bench import main as bench_main
 

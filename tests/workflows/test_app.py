@@ -148,6 +148,16 @@ def test_eval_of_gt_in_the_tracker_frame_scores_zero(small_sequence, tmp_path):
     assert json.loads((run / "metrics.json").read_text())["CD_mm"] == metrics["CD_mm"]
 
 
+def test_version_and_help_list_every_subcommand(tmp_path):
+    from gtr import __version__
+
+    assert run_gtr("--version", cwd=tmp_path).stdout.strip() == f"gtr {__version__}"
+    lines = run_gtr("--help", cwd=tmp_path).stdout.splitlines()
+    for command in ("input=SEQ output=OUT", "demo", "synth", "eval", "convert kinect", "status", "bench", "--version",
+                    "input=SEQ --help"):
+        assert sum(line.strip().startswith(f"gtr {command}") for line in lines) == 1, command
+
+
 def test_synth_eval_status_subcommands(tmp_path):
     run_gtr("synth", "--object", "bottle", "--frames", "3", "--width", "160", "--height", "120",
             "--out", str(tmp_path / "seq"), cwd=tmp_path)
