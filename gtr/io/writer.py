@@ -38,7 +38,6 @@ class SequenceWriter:
             (self.root / "annotated_poses").mkdir(exist_ok=True)
             np.savetxt(self.root / "annotated_poses" / f"{frame_id}.txt", ob_in_cam, fmt="%.10f")
 
-
     def write_true_mask(self, frame_id: str, mask: np.ndarray) -> None:
         """``masks_true/<id>.png``: the exact visible-object mask of a synthetic frame whose ``masks/`` entry
         was jittered like a segmenter's (uint8, 255 = object); evaluation only, the reader ignores it."""
