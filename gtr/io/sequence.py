@@ -61,16 +61,19 @@ class Sequence:
 
     def depth_mm(self, index: int) -> np.ndarray:
         """[H, W] uint16 millimetres (the PNG's units times ``depth_scale_m``, rounded), 0 = invalid."""
-        raw = cv2.imread(str(self.depth_paths[index]), cv2.IMREAD_UNCHANGED)
+        raw = self._depth_png(index)
         if self.depth_scale_m == DEPTH_UNIT_M:
             return raw
         return np.clip(np.round(raw * (self.depth_scale_m * DEPTH_SCALE_MM)), 0, 65535).astype(np.uint16)
 
     def depth_m(self, index: int) -> np.ndarray:
         """[H, W] float32 metres, 0 = invalid."""
-        raw = cv2.imread(str(self.depth_paths[index]), cv2.IMREAD_UNCHANGED)
-        return raw.astype(np.float32) * np.float32(self.depth_scale_m) if self.depth_scale_m != DEPTH_UNIT_M \
-            else raw.astype(np.float32) / DEPTH_SCALE_MM
+        raw = self._depth_png(index).astype(np.float32)
+        return raw / DEPTH_SCALE_MM if self.depth_scale_m == DEPTH_UNIT_M else raw * np.float32(self.depth_scale_m)
+
+    def _depth_png(self, index: int) -> np.ndarray:
+        """The depth PNG as stored (uint16, the input's units)."""
+        return cv2.imread(str(self.depth_paths[index]), cv2.IMREAD_UNCHANGED)
 
     def mask(self, index: int) -> np.ndarray | None:
         """[H, W] bool object mask, or None where the frame has no mask file."""

@@ -13,7 +13,7 @@ from gtr.geometry import backproject, invert_pose, project, transform_points
 
 def lighting_changes(rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray, kf_rgb: np.ndarray,
                      kf_mask: np.ndarray, K: np.ndarray, motion: np.ndarray, ratio: float = 0.75,
-                     chroma_tol: float = 0.03, dilate_px: int = 4, min_level: float = 12.0) -> np.ndarray:
+                     chroma_tol: float = 0.03, dilate_px: int = 8, min_level: float = 12.0) -> np.ndarray:
     """[H, W] bool: object pixels of the frame whose brightness differs from the keyframe's at the same
     surface point by more than ``ratio`` (darker than ``ratio`` x, or brighter than 1 / ``ratio`` x) while
     their chromaticity (r, g, b over their sum) stays within ``chroma_tol`` — a change of light, not of print
