@@ -7,6 +7,7 @@
     gtr convert kinect SRC DST                  slambook-style Kinect folder -> sequence layout
     gtr status RUN_DIR [--settings]             what the run store holds (for resuming), stage fingerprints
     gtr bench --out bench                       the benchmark table (multirun + odometry baseline)
+    gtr batch --out SWEEP input=A,B tracker=auto,points   every (input x config) as its own Ray job
     gtr --version                               gtr's version
     gtr input=SEQ --help                        every config group and key (Hydra's help)
 """
@@ -138,6 +139,10 @@ def main() -> None:
         from workflows.bench import main as bench_main
 
         sys.exit(bench_main(argv[1:]))
+    if argv and argv[0] == "batch":
+        from workflows.batch import main as batch_main
+
+        sys.exit(batch_main(argv[1:]))
     if argv and argv[0] in SUBCOMMANDS:
         try:
             sys.exit(_subcommand(argv))

@@ -26,7 +26,7 @@ from workflows.ingest import ingest_sequence
 from workflows.outputs import write_pose_outputs
 from workflows.reconstruct import reconstruct, write_report
 from workflows.runlock import install_stop_handlers, raise_if_interrupted
-from workflows.runtime import actor_options, ensure_ray, remote_options
+from workflows.runtime import actor_options, ensure_ray, remote_options, run_stage
 from workflows.track import TrackingActor, tracker_config
 
 log = logging.getLogger("gtr")
@@ -83,23 +83,28 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
     log.info("sequence %s: %d frames %dx%d, GT poses: %s", seq.root, len(seq), seq.width, seq.height,
              "yes" if seq.has_gt_poses else "no")
 
-    mark = _stage("ray start-up")
-    ensure_ray(cfg.ray)
-    install_stop_handlers()  # ray.init installs its own SIGTERM handler
-    timings["ray_init_s"] = time.perf_counter() - mark
+    inline = bool(cfg.ray.get("inline", False))  # a batch job: every stage runs in this process
+    if not inline:
+        mark = _stage("ray start-up")
+        ensure_ray(cfg.ray)
+        install_stop_handlers()  # ray.init installs its own SIGTERM handler
+        timings["ray_init_s"] = time.perf_counter() - mark
 
     mark = _stage("ingest")
     store_path = out_dir / "run.zarr"
-    ingest = ray.remote(**remote_options(cfg.ray))(ingest_sequence)
-    result = ray.get(ingest.remote(str(seq.root), str(store_path), bool(cfg.progress), depth_scale))
+    result = run_stage(cfg.ray, remote_options(cfg.ray), ingest_sequence, str(seq.root), str(store_path),
+                       bool(cfg.progress), depth_scale)
     timings["ingest_s"] = time.perf_counter() - mark
     log.info("ingest: %d frames written; store: %s", result["written"], result["status"])
 
     mark = _stage("tracking")
     config = tracker_config(_plain(cfg.tracker), _plain(cfg.refine), _plain(cfg.pgo), _plain(cfg.spin))
-    actor = ray.remote(**actor_options(cfg.ray))(TrackingActor).remote(str(store_path), vars(config))
-    tracked = ray.get(actor.run.remote(bool(cfg.progress)))
-    ray.kill(actor)
+    if inline:
+        tracked = TrackingActor(str(store_path), vars(config)).run(bool(cfg.progress))
+    else:
+        actor = ray.remote(**actor_options(cfg.ray))(TrackingActor).remote(str(store_path), vars(config))
+        tracked = ray.get(actor.run.remote(bool(cfg.progress)))
+        ray.kill(actor)
     timings["track_s"] = time.perf_counter() - mark
     if tracked["offline_pgo"] is not None:
         offline = tracked["offline_pgo"]
@@ -147,7 +152,7 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
         timings["eval_s"] = time.perf_counter() - mark
     mark = _stage("report")
     gt = seq.gt_poses() if seq.has_gt_poses else None
-    ray.get(ray.remote(**remote_options(cfg.ray))(write_report).remote(str(store_path), str(out_dir), gt))
+    run_stage(cfg.ray, remote_options(cfg.ray), write_report, str(store_path), str(out_dir), gt)
     timings["report_s"] = time.perf_counter() - mark
     log.info("report: %s, %s", out_dir / "report.png", out_dir / "trajectory.png")
     timings["total_s"] = time.perf_counter() - start

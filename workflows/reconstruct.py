@@ -12,14 +12,12 @@ import logging
 import time
 from pathlib import Path
 
-import ray
-
 from gtr.recon.gaussian_mesh import GaussianReconConfig, fit_keyframe_gaussians, gaussian_mesh_inputs
 from gtr.recon.tsdf import TsdfConfig, fuse_tsdf
 from gtr.splat.ply import read_gaussians_ply, write_gaussians_ply
 from gtr.errors import GtrError, Problem
 from storage.store import RunStore, changed_keys
-from workflows.runtime import offline_options, remote_options
+from workflows.runtime import offline_options, remote_options, run_stage
 
 log = logging.getLogger("gtr")
 METHODS = ("keyframe_tsdf", "gs_tsdf")
@@ -109,7 +107,7 @@ def reconstruct(store_path: Path, out_dir: Path, recon: dict, ray_cfg, progress:
             log.warning("%s: %s: running it again", name, problem)
             store.forget_stages([later for later, *_ in stages[k:]])
         mark = time.perf_counter()
-        info = ray.get(ray.remote(**options)(task).remote(*args))
+        info = run_stage(ray_cfg, options, task, *args)
         if name == "recon" and not info.get("faces"):
             mesh_path.unlink(missing_ok=True)  # never leave an empty mesh that looks like a result
             keyframes = len(RunStore.open(store_path, mode="r").keyframes())

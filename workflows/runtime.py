@@ -61,6 +61,14 @@ def check_reachable(address: str, timeout_s: float) -> None:
                                                      f"ray=local")]) from None
 
 
+def run_stage(ray_cfg: DictConfig, options: dict, function, *args):
+    """``function(*args)`` as a Ray task with ``options`` — or in this process when ``ray.inline`` is set
+    (a batch job that Ray already placed on a node with its CPUs runs every stage where it is)."""
+    if ray_cfg.get("inline", False):
+        return function(*args)
+    return ray.get(ray.remote(**options)(function).remote(*args))
+
+
 def remote_options(ray_cfg: DictConfig) -> dict:
     """Keyword arguments for ``ray.remote(**options)`` from ``ray.remote`` of the config."""
     return dict(OmegaConf.to_container(ray_cfg.remote, resolve=True))
@@ -70,7 +78,7 @@ def offline_options(ray_cfg: DictConfig) -> dict:
     """``ray.remote`` keyword arguments for the heavy offline tasks (``ray.offline``, else ``ray.remote``);
     ``num_cpus`` is capped at what the running Ray cluster has, so a small machine never waits forever."""
     options = dict(OmegaConf.to_container(ray_cfg.get("offline") or ray_cfg.remote, resolve=True))
-    if ray.is_initialized() and options.get("num_cpus"):
+    if ray.is_initialized() and options.get("num_cpus") and not ray_cfg.get("inline", False):
         options["num_cpus"] = min(float(options["num_cpus"]), float(ray.cluster_resources().get("CPU", 1.0)))
     return options
 

@@ -3,6 +3,7 @@ address: auto
 num_cpus: null
 include_dashboard: false
 connect_timeout_s: 10.0   # an explicit address that does not answer in this time is one error line
+inline: false             # run every stage in this process, no Ray (`gtr batch` sets it inside each job)
 remote:
   num_cpus: 1
   max_retries: 2

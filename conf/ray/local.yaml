@@ -3,6 +3,7 @@ address: null
 num_cpus: null          # null = all cores of this machine
 include_dashboard: false
 connect_timeout_s: 10.0   # an explicit address that does not answer in this time is one error line
+inline: false             # run every stage in this process, no Ray (`gtr batch` sets it inside each job)
 # Resources and retries of each remote task (ray.remote(**remote)) and actor (ray.remote(**actor)).
 remote:
   num_cpus: 1

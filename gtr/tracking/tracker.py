@@ -70,7 +70,8 @@ class TrackerConfig:
     min_silhouette_px: float = 6.0
     min_eigen_ratio: float = 0.15
     min_motion_information: float = 0.1     # drop tracks whose texture cannot see their predicted motion
-    dense_min_motion_information: float = 0.0  # ... and dense matches likewise (0 = keep them all)
+    dense_min_motion_information: float = 0.0  # ... and dense matches likewise, while the geometry sees every
+                                               #     rotation (a spin it cannot see needs them all; 0 = off)
     min_view_cosine: float = 0.5            # drop tracks on surfaces seen more than 60° off-axis
     dense_step_px: int = 6
     voxel_m: float = 0.003
@@ -111,7 +112,8 @@ class TrackerConfig:
     surprise_min_inliers: int = 16          # ... needs this many inliers, else the frame has no answer
     first_mask_only: bool = False           # ignore given masks after frame 0 (propagate them all)
     shadow_ratio: float = 0.0               # dense matches on pixels whose light changed since the keyframe by
-                                            # more than this ratio, colour kept (a moving shadow), are dropped (0 = off)
+                                            # more than this ratio, colour kept (a moving shadow), are dropped
+                                            # while the geometry sees every rotation (0 = off)
     shadow_chroma_tol: float = 0.03         # ... chromaticity change below this counts as "colour kept"
     shadow_dilate_px: int = 8               # ... and matches this close to them are dropped too
     occluded_share: float = 0.5             # an occluder hides more of the expected silhouette: flag occluded
@@ -192,6 +194,7 @@ class _Frame:
     confidence: float = float("nan")
     print_image: np.ndarray | None = None  # its print image, when the spin scan made one
     blind_axis: np.ndarray | None = None   # unit camera-frame rotation axis the geometry could not see
+    spin_blind: bool | None = None         # the refinement's geometry could not see some rotation (None: not refined)
     matches: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (kf px, kf depth m, frame px) used
     occluder: np.ndarray | None = None     # [H, W] bool: what lies in front of the object
 
@@ -211,6 +214,7 @@ class OnlineTracker:
         self._coasting: tuple[np.ndarray, np.ndarray] | None = None  # velocity kept while lost
         self._coast_broken = False  # the observable motion changed during this lost streak
         self._absent_streak = False                 # the last frames had the object out of view
+        self._spin_blind = True  # the last refinement's geometry missed a rotation (until one says otherwise)
         self._last_seen: tuple[np.ndarray, np.ndarray] | None = None  # (depth m, mask) of the last present frame
         self.frames_seen = 0
         # Frame-to-frame chain of the last keyframe's query points.
@@ -293,6 +297,8 @@ class OnlineTracker:
             mark = time.perf_counter()
             pose = self._refine(frame, pose)
             frame.timings["refine"] = (time.perf_counter() - mark) * 1000
+            if frame.spin_blind is not None:
+                self._spin_blind = frame.spin_blind
         if self.config.verify_geometry and frame.flags & (FLAG_LOST | FLAG_RELOCALISED):
             pose = self._verify_geometry(frame, pose, predicted)
         if is_keyframe:
@@ -455,7 +461,8 @@ class OnlineTracker:
             frame.flags |= FLAG_DENSE
             ref_px, cur_px = self.dense.match(kf.dense_image, frame.dense_image, kf.mask)
             src, ok_src = lift(ref_px, kf.depth_m, self.K)
-            if cfg.dense_min_motion_information > 0 and len(ref_px):  # the aperture problem, as for tracks
+            if cfg.dense_min_motion_information > 0 and len(ref_px) and not self._spin_blind:
+                # the aperture problem, as for tracks; a spin the geometry cannot see needs every match
                 predicted_px = project(transform_points(predicted @ invert_pose(kf.ob_in_cam), src), self.K)
                 ok_src &= motion_information(structure_tensors(kf.track_image, ref_px), predicted_px - ref_px) \
                     >= cfg.dense_min_motion_information
@@ -490,7 +497,8 @@ class OnlineTracker:
             if not dense:
                 self.chain_alive &= on_object
         good = ok_src & ok_dst & on_object
-        if dense and cfg.shadow_ratio > 0 and kf.rgb is not None:  # a shadow's edge drags the dense flow
+        if dense and cfg.shadow_ratio > 0 and kf.rgb is not None and not self._spin_blind:
+            # a shadow's edge drags the dense flow; a spin the geometry cannot see needs every match
             relit = lighting_changes(frame.rgb, frame.depth_m, frame.mask, kf.rgb, kf.mask, self.K,
                                      predicted @ invert_pose(kf.ob_in_cam), cfg.shadow_ratio,
                                      cfg.shadow_chroma_tol, cfg.shadow_dilate_px)
@@ -708,6 +716,9 @@ class OnlineTracker:
                     refined, _ = spin_scan(refined, self.K, target, image, axis, cfg.spin_scan_deg,
                                            cfg.spin_scan_step_deg, cfg.photometric_blur_px[-1], gain,
                                            cfg.spin_scan_min_distinct)
+            if last_round and frame.spin_blind is None:
+                frame.spin_blind = frame.blind_axis is not None or \
+                    blind_rotation_axis(refined, geometric, cfg.lost_observable_ratio) is not None
             result = align(refined, self.K, image_target, frame.photo_image, geometric, cfg.geometric_sigma_m,
                            levels, cfg.refine_iterations, anchors_obj=corners, anchor_points=anchor,
                            blind_anchor=blind)
