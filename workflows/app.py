@@ -8,6 +8,7 @@ from pathlib import Path
 import hydra
 import yaml
 from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from gtr.errors import GtrError
@@ -34,9 +35,13 @@ def write_run_config(out_dir: Path, cfg: DictConfig) -> None:
                    folder / "hydra.yaml")
 
 
+failed_sweep_jobs: list[str] = []  # "-m" sweeps: one line per job that failed (the others still run)
+
+
 @hydra.main(config_path="../conf", config_name="config", version_base=None)
 def hydra_main(cfg: DictConfig) -> None:
-    out_dir = Path(HydraConfig.get().runtime.output_dir)
+    hydra_cfg = HydraConfig.get()
+    out_dir = Path(hydra_cfg.runtime.output_dir)
     install_stop_handlers()
     try:
         with RunLock(out_dir, wait=bool(cfg.get("wait", False))):
@@ -45,6 +50,10 @@ def hydra_main(cfg: DictConfig) -> None:
             raise_if_interrupted()  # a signal in the last stage is not a finished run
     except GtrError as error:
         report_error(error)
+        if hydra_cfg.mode == RunMode.MULTIRUN:  # one bad input does not end the sweep
+            failed_sweep_jobs.append(f"job {hydra_cfg.job.num} ({' '.join(hydra_cfg.overrides.task)}): "
+                                     + "; ".join(str(p) for p in error.problems))
+            return
         sys.exit(2)
     except BaseException as error:  # noqa: BLE001 - a stop signal may surface as another exception
         stop = interruption(error)

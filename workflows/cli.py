@@ -160,9 +160,14 @@ def main() -> None:
     if problem is not None:
         print(f"gtr: error: {problem}", file=sys.stderr)
         sys.exit(2)
-    from workflows.app import hydra_main
+    from workflows.app import failed_sweep_jobs, hydra_main
 
     hydra_main()
+    if failed_sweep_jobs:  # a -m sweep ran every job; say which failed and exit non-zero
+        print(f"gtr: {len(failed_sweep_jobs)} sweep job(s) failed:", file=sys.stderr)
+        for line in failed_sweep_jobs:
+            print(f"  {line}", file=sys.stderr)
+        sys.exit(1)
 
 
 if __name__ == "__main__":

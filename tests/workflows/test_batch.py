@@ -60,12 +60,19 @@ def _poses(folder: Path) -> np.ndarray:
     return np.stack([np.loadtxt(p) for p in sorted((folder / "ob_in_cam").glob("*.txt"))])
 
 
-def test_a_sweep_with_a_bad_input_finishes_the_others_and_a_rerun_keeps_them(tmp_path):
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory) -> tuple[list[Path], Path]:
+    """Two tiny sequences and a folder that is not one."""
+    root = tmp_path_factory.mktemp("batch_inputs")
     trajectory = TurntableTrajectory(turn_deg=30.0, tilt_deg=10.0)
     good = [generate_sequence(SynthSpec(object=name, frames=8, width=160, height=120, trajectory=trajectory),
-                              tmp_path / name) for name in ("box", "can")]
-    bad = tmp_path / "bad"
-    bad.mkdir()
+                              root / name) for name in ("box", "can")]
+    (root / "bad").mkdir()
+    return good, root / "bad"
+
+
+def test_a_sweep_with_a_bad_input_finishes_the_others_and_a_rerun_keeps_them(tmp_path, inputs):
+    good, bad = inputs
     sweep = tmp_path / "sweep"
     command = [GTR, "batch", "--out", str(sweep), "--num-cpus", "2",
                f"input={good[0]},{bad},{good[1]}", *TINY]
@@ -88,3 +95,15 @@ def test_a_sweep_with_a_bad_input_finishes_the_others_and_a_rerun_keeps_them(tmp
     assert "job 0: done in an earlier run, kept" in second.stdout and "job 2: done in an earlier run, kept" in second.stdout
     assert (sweep / "0" / "timings.json").stat().st_mtime_ns == stamp
     assert [r["status"] for r in _summary(sweep)] == ["done", "failed", "done"]
+
+
+def test_a_hydra_multirun_with_a_bad_input_runs_every_job_into_its_numbered_folder(tmp_path, inputs):
+    good, bad = inputs
+    sweep = tmp_path / "multirun"
+    result = subprocess.run([GTR, "-m", f"input={good[0]},{bad},{good[1]}", f"hydra.sweep.dir={sweep}", *TINY],
+                            capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert result.returncode == 1, result.stderr[-3000:]
+    assert (sweep / "0" / "mesh.ply").is_file() and (sweep / "2" / "mesh.ply").is_file()
+    assert not (sweep / "1" / "mesh.ply").exists()
+    assert "1 sweep job(s) failed" in result.stderr and f"job 1 (input={bad}" in result.stderr
+    assert "Traceback" not in result.stderr
