@@ -128,6 +128,7 @@ def run_job(job: JobSpec, cpus: int, batch_id: str = "") -> JobResult:
     """Run one job's whole pipeline in this process (inside its Ray task): never raises for the job's own
     failures, which come back as ``status="failed"`` with a one-line reason (the traceback, if any, in
     ``SWEEP/k/error.txt``)."""
+    import yaml
     from omegaconf import OmegaConf
 
     from workflows.pipeline import run_pipeline
@@ -151,7 +152,7 @@ def run_job(job: JobSpec, cpus: int, batch_id: str = "") -> JobResult:
         with RunLock(out_dir, wait=True):  # a retry waits for its dead attempt's worker to let go
             (out_dir / ".hydra").mkdir(exist_ok=True)
             OmegaConf.save(cfg, out_dir / ".hydra" / "config.yaml")
-            (out_dir / ".hydra" / "overrides.yaml").write_text("\n".join(f"- {o}" for o in job.overrides) + "\n")
+            (out_dir / ".hydra" / "overrides.yaml").write_text(yaml.safe_dump(list(job.overrides)))
             run_pipeline(cfg, out_dir)
         result.status = "done"
         metrics = out_dir / "metrics.json"

@@ -85,9 +85,19 @@ def generate(args: argparse.Namespace) -> list[Path]:
 
 
 def run_multirun(args: argparse.Namespace, sequences: list[Path]) -> Path:
+    """Every (sequence x config) run into OUT/runs/k: one Hydra multirun in one process, or — with
+    ``--jobs N`` or ``--address`` — ``gtr batch`` (Ray jobs of 1 CPU each; failed jobs are left out)."""
     sweep_dir = (args.out / "runs").resolve()
-    command = [sys.executable, "-m", "workflows.cli", "-m", "input=" + ",".join(str(s) for s in sequences),
-               *args.sweep, "progress=false", f"hydra.sweep.dir={sweep_dir}"]
+    inputs = "input=" + ",".join(str(s) for s in sequences)
+    if args.jobs > 1 or args.address:
+        where = ["--address", args.address] if args.address else ["--num-cpus", str(args.jobs)]
+        command = [sys.executable, "-m", "workflows.cli", "batch", "--out", str(sweep_dir), *where, inputs,
+                   *args.sweep, "progress=false"]
+        print("running:", " ".join(command), flush=True)
+        subprocess.run(command, check=False)  # its summary names any failed job; the table shows the others
+        return sweep_dir
+    command = [sys.executable, "-m", "workflows.cli", "-m", inputs, *args.sweep, "progress=false",
+               f"hydra.sweep.dir={sweep_dir}"]
     print("running:", " ".join(command), flush=True)
     subprocess.run(command, check=True)
     return sweep_dir

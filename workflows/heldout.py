@@ -76,6 +76,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(the rest propagated by the tracker; the baselines always get every mask)")
     p.add_argument("--variant", action="append", default=[],
                    help="one more gtr config to run beside the defaults: space-separated overrides (repeatable)")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="sequences run at once as Ray tasks of 1 CPU each on a private local Ray (1 = in this "
+                        "process, one after another)")
+    p.add_argument("--address", default=None,
+                   help="run the sequences as Ray tasks on this running cluster (HOST:PORT, auto); every node "
+                        "must see --out at the same path")
 
 
 def composed_config(overrides: list[str]) -> TrackerConfig:
@@ -338,6 +344,37 @@ def plot(rows: list[dict], objects: list[str], path: Path, title: str) -> None:
     cv2.imwrite(str(path), image)
 
 
+def _run_case_capped(case: Case, args, configs, baselines: bool, mask_modes: tuple[str, ...]) -> list[dict]:
+    """:func:`run_case` in a Ray task of 1 CPU: numeric threads capped to it first."""
+    from workflows.batch import cap_threads
+
+    cap_threads(1)
+    return run_case(case, args, configs, baselines, mask_modes)
+
+
+def run_cases(cases: list[Case], args, configs, mask_modes: tuple[str, ...]):
+    """(case, rows) per case in order: in this process (``--jobs 1``, no ``--address``), or as Ray tasks of
+    1 CPU each (a private local Ray with ``--jobs`` CPUs, or the cluster at ``--address``). Each case's
+    rows are cached in OUT/cases, so a task that Ray retries, or a rerun, redoes only what is missing."""
+    baselines = not args.no_baseline
+    if args.jobs <= 1 and not args.address:
+        for case in cases:
+            yield case, run_case(case, args, configs, baselines, mask_modes)
+        return
+    import ray
+    from omegaconf import OmegaConf
+
+    from workflows.runtime import ensure_ray
+
+    ensure_ray(OmegaConf.create({"address": args.address, "num_cpus": None if args.address else args.jobs,
+                                 "include_dashboard": False, "connect_timeout_s": 10.0}))
+    args.out = args.out.resolve()
+    task = ray.remote(num_cpus=1, max_retries=2)(_run_case_capped)
+    refs = [task.remote(case, args, configs, baselines, mask_modes) for case in cases]
+    for case, ref in zip(cases, refs):
+        yield case, ray.get(ref)
+
+
 def main(args) -> int:
     """Run the randomised protocol for ``args.split``; prints and writes OUT/heldout.md, .json, .png."""
     splits = args.split.split(",")
@@ -352,12 +389,12 @@ def main(args) -> int:
     rows_by_split: dict[str, list[dict]] = {}
     for split in splits:
         seeds = SPLITS[split][: args.max_seeds] if args.max_seeds else SPLITS[split]
+        cases = [Case(n, z, o, s) for z in noises for o in occluders for n in objects for s in seeds]
         rows = []
-        for case in (Case(n, z, o, s) for z in noises for o in occluders for n in objects for s in seeds):
-            rows += run_case(case, args, configs, baselines=not args.no_baseline, mask_modes=mask_modes)
-            last = [r for r in rows if r["sequence"] == case.folder_name]
-            print(f"{split} {case.folder_name}: " + ", ".join(f"{r['method']} {r['R_err_deg']:.2f}°" for r in last),
-                  flush=True)
+        for case, case_rows in run_cases(cases, args, configs, mask_modes):
+            rows += case_rows
+            print(f"{split} {case.folder_name}: " + ", ".join(f"{r['method']} {r['R_err_deg']:.2f}°"
+                                                             for r in case_rows), flush=True)
         rows_by_split[split] = rows
     parts = []
     for split, rows in rows_by_split.items():

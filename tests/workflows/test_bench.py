@@ -8,13 +8,15 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 GTR = str(Path(sys.executable).with_name("gtr"))
 
 
-def test_bench_prints_the_table(tmp_path):
+@pytest.mark.parametrize("jobs", ["1", "2"])  # 2: the runs are `gtr batch` jobs on a private 2-CPU Ray
+def test_bench_prints_the_table(tmp_path, jobs):
     proc = subprocess.run([GTR, "bench", "--out", str(tmp_path / "bench"), "--objects", "box,dino", "--noise", "none",
-                           "--frames", "6"], capture_output=True, text=True, timeout=600, cwd=tmp_path)
+                           "--frames", "6", "--jobs", jobs], capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     table = (tmp_path / "bench" / "results.md").read_text()
     assert "| gtr tracker=auto refine=icp (defaults) | none |" in table
@@ -76,3 +78,19 @@ def test_heldout_protocol_tables_baselines_and_resume(tmp_path):
     assert info["spec"]["variety"] == "random" and info["scene"]["table"]
     again = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert again.returncode == 0 and json.loads((out / "heldout.json").read_text())["heldout"] == rows
+
+
+def test_heldout_cases_run_as_ray_tasks_give_the_same_rows(tmp_path):
+    common = ["bench", "--split", "heldout", "--objects", "box", "--noise", "none", "--frames", "8", "--turn-deg", "30",
+              "--tilt-deg", "10", "--width", "160", "--height", "120", "--max-seeds", "2", "--no-baseline"]
+    rows = {}
+    for jobs in ("1", "2"):
+        out = tmp_path / f"jobs{jobs}"
+        proc = subprocess.run([GTR, *common, "--out", str(out), "--jobs", jobs], capture_output=True, text=True,
+                              timeout=600, cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        rows[jobs] = json.loads((out / "heldout.json").read_text())["heldout"]
+    assert [r["sequence"] for r in rows["2"]] == [r["sequence"] for r in rows["1"]] == ["box_none_none_s2000",
+                                                                                      "box_none_none_s2001"]
+    for key in ("R_err_deg", "T_err_mm", "CD_mm"):
+        assert [r[key] for r in rows["2"]] == pytest.approx([r[key] for r in rows["1"]], abs=1e-9)
