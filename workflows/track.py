@@ -13,7 +13,7 @@ from tqdm import tqdm
 
 from gtr.pgo.loop import reexpress_poses
 from gtr.pgo.spin import optimise_spin, spin_view
-from gtr.results import FLAG_ABSENT, FLAG_COAST_STOPPED, FLAG_LOST, FLAG_LOW_TEXTURE
+from gtr.results import FLAG_ABSENT, FLAG_COAST_STOPPED, FLAG_LOST, FLAG_LOW_TEXTURE, FLAG_SPIN_BLIND
 from gtr.tracking.tracker import OnlineTracker, TrackerConfig
 from storage.store import RunStore, changed_keys
 
@@ -147,7 +147,8 @@ def restore_from_store(tracker: OnlineTracker, store: RunStore, start: int) -> N
         first = absent[-1] + 1
     tracker.restore([(i, store.rgb(i), store.depth_m(i), results[i].mask, results[i].ob_in_cam) for i in keyframes],
                     [results[i].ob_in_cam for i in range(first, last + 1)], lost_streak=streak,
-                    coast_stopped=bool(results[last].flags & FLAG_COAST_STOPPED))
+                    coast_stopped=bool(results[last].flags & FLAG_COAST_STOPPED),
+                    spin_blind=bool(results[last].flags & FLAG_SPIN_BLIND))
     for index in range(last + 1, start):  # replay the frames since the last keyframe
         replayed = tracker.step(store.rgb(index), store.depth_m(index), store.mask(index), index=index,
                                 occluder=store.occluder(index))

@@ -23,6 +23,8 @@ spin_scan_lookback: 20
 verify_geometry: true           # lost / re-localised poses checked against ICP from the prediction
 verify_fitness_margin: 0.05
 verify_rmse_ratio: 0.8
+silhouette_margin: 0.02         # given masks: a pose whose model leaves the mask by this share more than ICP from the prediction is replaced (0 = off)
+silhouette_tolerance_px: 3
 photometric_blur_px: [3.0, 1.0]
 refine_iterations: 5
 geometric_sigma_m: 0.001

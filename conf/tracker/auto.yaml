@@ -31,8 +31,8 @@ occluder_track_clearance_px: 8  # with an occluder in view: matches this close t
 surprise_deg: 8.0               # ... and a registration this far from the predicted motion ...
 surprise_min_inliers: 16        # ... needs this many inliers, else the frame has no answer
 first_mask_only: false          # ignore the input's masks after frame 0 (propagate them all)
-dense_min_motion_information: 0.0  # dense matches whose texture cannot see their predicted motion are dropped (0 = off)
-shadow_ratio: 0.0               # dense matches where the light changed by more than this ratio (colour kept) are dropped (0 = off)
+dense_min_motion_information: 0.1  # dense matches whose texture cannot see their predicted motion are dropped while the geometry sees every rotation (0 = off)
+shadow_ratio: 0.75              # dense matches where the light changed by more than this ratio (colour kept) are dropped while the geometry sees every rotation (0 = off)
 shadow_chroma_tol: 0.03
 shadow_dilate_px: 8
 occluded_share: 0.5             # an occluder hides more of the expected silhouette: flag occluded

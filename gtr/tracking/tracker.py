@@ -29,7 +29,8 @@ from scipy.spatial.transform import Rotation
 
 from gtr.geometry import canonical_first_pose, geodesic_deg, invert_pose, is_rigid, project, transform_points
 from gtr.results import (FLAG_ABSENT, FLAG_COAST_STOPPED, FLAG_DENSE, FLAG_GEOMETRY_OVERRULED, FLAG_GS_REFINED, FLAG_GS_REJECTED, FLAG_ICP_REJECTED, FLAG_LOST, FLAG_LOW_TEXTURE,
-                         FLAG_MASK_PROPAGATED, FLAG_OCCLUDED, FLAG_RELOCALISED, FrameResult)
+                         FLAG_MASK_PROPAGATED, FLAG_OCCLUDED, FLAG_RELOCALISED, FLAG_SILHOUETTE_OVERRULED,
+                         FLAG_SPIN_BLIND, FrameResult)
 from gtr.tracking.features import (Keypoints, SiftDetector, appearance_complexity, corner_points, high_pass,
                                    informative_points,
                                    local_normalise, motion_information, structure_tensors, to_gray)
@@ -42,6 +43,7 @@ from gtr.tracking.matching import DenseMatcher, match_descriptors, track_points
 from gtr.tracking.print_image import mask_box, print_image, static_background
 from gtr.tracking.registration import register
 from gtr.tracking.shadows import lighting_changes
+from gtr.tracking.silhouette import allowed_region, outside_share
 from gtr.splat.keyframes import KeyframeSplats, SplatRefineConfig
 from gtr.pgo.graph import EdgeMatches, optimise_pose_graph
 from gtr.pgo.loop import LoopDetector, PGOConfig
@@ -70,7 +72,7 @@ class TrackerConfig:
     min_silhouette_px: float = 6.0
     min_eigen_ratio: float = 0.15
     min_motion_information: float = 0.1     # drop tracks whose texture cannot see their predicted motion
-    dense_min_motion_information: float = 0.0  # ... and dense matches likewise, while the geometry sees every
+    dense_min_motion_information: float = 0.1  # ... and dense matches likewise, while the geometry sees every
                                                #     rotation (a spin it cannot see needs them all; 0 = off)
     min_view_cosine: float = 0.5            # drop tracks on surfaces seen more than 60° off-axis
     dense_step_px: int = 6
@@ -98,6 +100,9 @@ class TrackerConfig:
     verify_geometry: bool = True            # lost / re-localised poses must fit the model as well as ICP does
     verify_fitness_margin: float = 0.05     # ... ICP from the prediction wins by this much more fitness
     verify_rmse_ratio: float = 0.8          # ... or, at equal fitness, by this ratio of inlier RMSE
+    silhouette_margin: float = 0.02         # given masks: a pose whose model leaves the mask (share of points) by
+                                            # this much more than ICP from the prediction does is replaced (0 = off)
+    silhouette_tolerance_px: int = 3        # ... mask (and occluder) grown by this much first
     geometric_sigma_m: float = 0.001        # point-to-plane noise of the refinement
     anchor_points_lost: float = 1000.0
     anchor_points: float = 5.0              # weak tie of the refinement to its start (unobservable directions)
@@ -111,7 +116,7 @@ class TrackerConfig:
     surprise_deg: float = 8.0               # ... this far from the predicted motion ...
     surprise_min_inliers: int = 16          # ... needs this many inliers, else the frame has no answer
     first_mask_only: bool = False           # ignore given masks after frame 0 (propagate them all)
-    shadow_ratio: float = 0.0               # dense matches on pixels whose light changed since the keyframe by
+    shadow_ratio: float = 0.75              # dense matches on pixels whose light changed since the keyframe by
                                             # more than this ratio, colour kept (a moving shadow), are dropped
                                             # while the geometry sees every rotation (0 = off)
     shadow_chroma_tol: float = 0.03         # ... chromaticity change below this counts as "colour kept"
@@ -301,6 +306,8 @@ class OnlineTracker:
                 self._spin_blind = frame.spin_blind
         if self.config.verify_geometry and frame.flags & (FLAG_LOST | FLAG_RELOCALISED):
             pose = self._verify_geometry(frame, pose, predicted)
+        if self.config.silhouette_margin > 0 and not frame.flags & FLAG_MASK_PROPAGATED:
+            pose = self._verify_silhouette(frame, pose, predicted)
         if is_keyframe:
             complexity = self._frame_complexity(frame)
             if self.config.splat.applies(complexity) and len(self.splats):
@@ -398,14 +405,15 @@ class OnlineTracker:
                    self.config.coast_window if self.config.lost_anchor == "unobservable" else 0)
 
     def restore(self, keyframes: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
-                recent_poses: list[np.ndarray], lost_streak: int = 0, coast_stopped: bool = False) -> None:
+                recent_poses: list[np.ndarray], lost_streak: int = 0, coast_stopped: bool = False,
+                spin_blind: bool = True) -> None:
         """Rebuild the state right after the last stored keyframe.
 
         ``keyframes``: ``(index, rgb, depth_m, mask, ob_in_cam)`` of every keyframe, in order;
         ``recent_poses``: the poses of the frames up to and including the last keyframe (the last
         ``history_length`` are kept); ``lost_streak``: how many of the last of them were lost frames (their
         coasting velocity is re-derived from the poses before them, so pass those too); ``coast_stopped``:
-        the last of them was flagged ``coast_stopped``.
+        the last of them was flagged ``coast_stopped``; ``spin_blind``: it was flagged ``spin_blind``.
         Then ``step`` the frames after the last keyframe again to reach the exact state of the run.
         """
         # The loop search starts afresh (its state is not stored): see the README's known limits.
@@ -423,6 +431,7 @@ class OnlineTracker:
                 self._coasting, self._coast_broken = (np.zeros(3), self._velocity(self.config.velocity_window)[1]), True
         self.frames_seen = keyframes[-1][0] + 1 if keyframes else 0
         self._absent_streak = False
+        self._spin_blind = spin_blind
         if self.keyframes:
             self._last_seen = (self.keyframes[-1].depth_m, self.keyframes[-1].mask)
 
@@ -946,6 +955,34 @@ class OnlineTracker:
             return self._keep_blind_spin(points, icp_pose, pose)
         return pose
 
+    def _verify_silhouette(self, frame: _Frame, pose: np.ndarray, predicted: np.ndarray) -> np.ndarray:
+        """The pose checked against the frame's given mask: where the geometry and the texture are both blind
+        to a motion (a face-on box sliding along its stripes), the model's outline is not. When the model at
+        ``pose`` leaves the mask (and the occluder in front of it) by ``silhouette_margin`` more of its points
+        than ICP started from the motion prediction does, and that ICP fits the geometry as well, it
+        replaces the pose (its spin about an axis the geometry cannot see stays the tracker's)."""
+        cfg = self.config
+        if len(self.model) < 50:
+            return pose
+        allowed = allowed_region(frame.mask, frame.occluder, cfg.silhouette_tolerance_px)
+        share = outside_share(self.model.points, pose, self.K, allowed)
+        if share <= cfg.silhouette_margin:
+            return pose
+        points = self._cloud_points(frame)
+        if points is None:
+            return pose
+        candidate = icp_to_model(frame.cloud, self.model, predicted, cfg.icp_distances_m)
+        if not is_rigid(candidate, atol=1e-5) or not self._plausible(candidate):
+            return pose
+        if outside_share(self.model.points, candidate, self.K, allowed) > share - cfg.silhouette_margin:
+            return pose
+        gate = cfg.icp_distances_m[-1]
+        if geometric_fit(points, self.model, candidate, gate)[0] < \
+                geometric_fit(points, self.model, pose, gate)[0] - cfg.verify_fitness_margin:
+            return pose  # the geometry contradicts the prediction's basin
+        frame.flags |= FLAG_SILHOUETTE_OVERRULED
+        return self._keep_blind_spin(points, candidate, pose)
+
     def _keep_blind_spin(self, points: np.ndarray, geometric_pose: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """``geometric_pose`` turned about the rotation its geometry cannot see (a can's axis) to ``pose``'s
         angle about it: the geometry decides what it sees, the tracker's answer the rest."""
@@ -1023,6 +1060,8 @@ class OnlineTracker:
     def _result(self, frame: _Frame, pose: np.ndarray, keyframe: bool, complexity: float, start: float
                 ) -> FrameResult:
         frame.timings["total"] = (time.perf_counter() - start) * 1000
+        if self._spin_blind:  # stored, so that a resume restores it
+            frame.flags |= FLAG_SPIN_BLIND
         return FrameResult(ob_in_cam=pose, keyframe=keyframe, appearance_complexity=frame.complexity,
                            geometric_complexity=complexity, flags=frame.flags, timings_ms=dict(frame.timings),
                            confidence=frame.confidence,
