@@ -30,7 +30,7 @@ import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from gtr.errors import GtrError
+from gtr.errors import GtrError, Problem
 
 JOB_RESULT = "job.json"     # written into a job's run folder when it ends (finished or failed)
 BATCH_RECORD = "batch.json"  # the sweep's job list: a rerun with another list in the same folder is refused
@@ -83,8 +83,6 @@ def absolute_inputs(override: str) -> str:
 
 def plan_jobs(sweep_dir: Path, overrides: list[str]) -> list[JobSpec]:
     """The sweep's jobs; refuses (GtrError) a folder that already holds another sweep's job list."""
-    from gtr.errors import Problem
-
     combos = expand_sweep(overrides)
     if not any(o.startswith("input=") for o in combos[0]):
         raise GtrError([Problem(Path("input"), "gtr batch needs input=SEQ[,SEQ...] (a sequence folder, or demo)")])

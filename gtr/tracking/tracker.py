@@ -715,19 +715,16 @@ class OnlineTracker:
                 if round_index == 0 and len(cfg.icp_distances_m) > 1:
                     image_target = None  # geometry first: a shift left in the start would read as spin
             last_round = round_index == len(cfg.icp_distances_m) - 1
-            if scan_target is not None and last_round and len(scan_target) >= cfg.spin_scan_min_samples:
-                # After a geometric round: a shift left in the start would read as spin.
+            if last_round:  # after a geometric round: a shift left in the start would read as spin
                 axis = blind_rotation_axis(refined, geometric, cfg.lost_observable_ratio)
-                if axis is not None:
+                frame.spin_blind = axis is not None
+                if axis is not None and scan_target is not None and len(scan_target) >= cfg.spin_scan_min_samples:
                     frame.blind_axis = axis[0]
                     target, image, reference = self._spin_comparison(frame, refined, axis, keyframe, scan_target)
                     gain = cfg.spin_scan_min_gain if reference is None else cfg.spin_print_min_gain
                     refined, _ = spin_scan(refined, self.K, target, image, axis, cfg.spin_scan_deg,
                                            cfg.spin_scan_step_deg, cfg.photometric_blur_px[-1], gain,
                                            cfg.spin_scan_min_distinct)
-            if last_round and frame.spin_blind is None:
-                frame.spin_blind = frame.blind_axis is not None or \
-                    blind_rotation_axis(refined, geometric, cfg.lost_observable_ratio) is not None
             result = align(refined, self.K, image_target, frame.photo_image, geometric, cfg.geometric_sigma_m,
                            levels, cfg.refine_iterations, anchors_obj=corners, anchor_points=anchor,
                            blind_anchor=blind)
