@@ -934,12 +934,10 @@ class OnlineTracker:
         cannot tell the two apart (a can's spin) the tracker's pose stays; RMSE differences below half the
         point-to-plane noise (``geometric_sigma_m``) do not count."""
         cfg = self.config
-        points = self._cloud_points(frame)
-        if points is None:
+        found = self._icp_from_prediction(frame, predicted)
+        if found is None:
             return pose
-        icp_pose = icp_to_model(frame.cloud, self.model, predicted, cfg.icp_distances_m)
-        if not is_rigid(icp_pose, atol=1e-5) or not self._plausible(icp_pose):
-            return pose
+        points, icp_pose = found
         # The candidate's own basin: ICP from it keeps what the geometry cannot see (a can's spin) at the
         # candidate's value, so only a basin the geometry contradicts loses.
         own_basin = icp_to_model(frame.cloud, self.model, pose, cfg.icp_distances_m)
@@ -951,6 +949,17 @@ class OnlineTracker:
             frame.flags |= FLAG_GEOMETRY_OVERRULED
             return self._keep_blind_spin(points, icp_pose, pose)
         return pose
+
+    def _icp_from_prediction(self, frame: _Frame, predicted: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """(the frame's points, plain point-to-plane ICP of the model from the motion prediction), or None
+        when there is too little to align or the ICP pose is not rigid or not plausible."""
+        points = self._cloud_points(frame)
+        if points is None:
+            return None
+        pose = icp_to_model(frame.cloud, self.model, predicted, self.config.icp_distances_m)
+        if not is_rigid(pose, atol=1e-5) or not self._plausible(pose):
+            return None
+        return points, pose
 
     def _verify_silhouette(self, frame: _Frame, pose: np.ndarray, predicted: np.ndarray) -> np.ndarray:
         """The pose checked against the frame's given mask: where the geometry and the texture are both blind
@@ -965,12 +974,10 @@ class OnlineTracker:
         share = outside_share(self.model.points, pose, self.K, allowed)
         if share <= cfg.silhouette_margin:
             return pose
-        points = self._cloud_points(frame)
-        if points is None:
+        found = self._icp_from_prediction(frame, predicted)
+        if found is None:
             return pose
-        candidate = icp_to_model(frame.cloud, self.model, predicted, cfg.icp_distances_m)
-        if not is_rigid(candidate, atol=1e-5) or not self._plausible(candidate):
-            return pose
+        points, candidate = found
         if outside_share(self.model.points, candidate, self.K, allowed) > share - cfg.silhouette_margin:
             return pose
         gate = cfg.icp_distances_m[-1]
