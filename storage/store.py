@@ -31,6 +31,7 @@ from __future__ import annotations
 import logging
 import os
 import shutil
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -58,6 +59,11 @@ def changed_keys(old: dict, new: dict, prefix: str = "") -> list[str]:
     return keys
 log = logging.getLogger("gtr")
 _FAST = (zarr.codecs.ZstdCodec(level=1),)
+VIEW_ARRAYS = ("rgb", "depth", "mask", "ob_in_cam")
+
+
+def _crc32(values: np.ndarray) -> int:
+    return zlib.crc32(np.ascontiguousarray(values).tobytes())
 
 
 class StoreError(GtrError):
@@ -323,6 +329,7 @@ class RunStore:
         views_group.create_array("mask", data=np.stack([v[2] for v in views]).astype(np.uint8),
                                  chunks=(1, h, w), compressors=_FAST)
         views_group.create_array("ob_in_cam", data=np.stack([v[3] for v in views]).astype(np.float64))
+        views_group.attrs["crc32"] = {name: _crc32(np.asarray(views_group[name][...])) for name in VIEW_ARRAYS}
         views_group.attrs["count"] = n  # written last: a half-written group has no count
 
     def views(self) -> tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], np.ndarray] | None:
@@ -330,7 +337,12 @@ class RunStore:
         if "views" not in self.group or "count" not in self.group["views"].attrs:
             return None
         g = self.group["views"]
-        rgb, depth, mask, poses = (np.asarray(g[name][...]) for name in ("rgb", "depth", "mask", "ob_in_cam"))
+        rgb, depth, mask, poses = arrays = [np.asarray(g[name][...]) for name in VIEW_ARRAYS]
+        recorded = dict(g.attrs.get("crc32", {}))  # stores from before the checksums have none
+        for name, values in zip(VIEW_ARRAYS, arrays):
+            if name in recorded and _crc32(values) != recorded[name]:  # e.g. a lost chunk reads back as zeros
+                raise StoreError([Problem(self.path / "views" / name, "holds other data than was written "
+                                                                      "(a chunk was lost or changed)")])
         return [(rgb[i], depth[i], mask[i].astype(bool), poses[i]) for i in range(len(poses))], np.asarray(g["K"][...])
 
     def keyframe_flags(self) -> np.ndarray:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import sys
 from pathlib import Path
 
@@ -11,7 +12,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from gtr.errors import GtrError
+from gtr.errors import GtrError, storage_failure
 from workflows import pipeline
 from workflows.pipeline import run_pipeline
 from workflows.runlock import RunLock, install_stop_handlers, interruption, raise_if_interrupted
@@ -50,19 +51,33 @@ def hydra_main(cfg: DictConfig) -> None:
             raise_if_interrupted()  # a signal in the last stage is not a finished run
     except GtrError as error:
         report_error(error)
-        if hydra_cfg.mode == RunMode.MULTIRUN:  # one bad input does not end the sweep
-            failed_sweep_jobs.append(f"job {hydra_cfg.job.num} ({' '.join(hydra_cfg.overrides.task)}): "
-                                     + "; ".join(str(p) for p in error.problems))
-            return
-        sys.exit(2)
+        _end_job(hydra_cfg, "; ".join(str(p) for p in error.problems))
     except BaseException as error:  # noqa: BLE001 - a stop signal may surface as another exception
         stop = interruption(error)
+        failure = storage_failure(error, out_dir) if stop is None else None
+        if failure is not None:  # the disk filled up or the folder turned read-only: what is stored stays
+            logging.raiseExceptions = False  # app.log cannot be written either: no traceback per record
+            _shutdown_ray()
+            line = (f"{failure.filename or out_dir}: {failure.strerror or failure} during {pipeline.current_stage}; "
+                    "everything stored before it is kept: free space or make the folder writable, then run the "
+                    "same command to resume")
+            print(f"gtr: error: {line}", file=sys.stderr)
+            _end_job(hydra_cfg, line)
+            return
         if stop is None or isinstance(error, SystemExit):
             raise
         print(f"gtr: interrupted ({stop}) during {pipeline.current_stage}; run the same command to resume",
               file=sys.stderr)
         _shutdown_ray()
         sys.exit(stop.exit_code)
+
+
+def _end_job(hydra_cfg, problem: str) -> None:
+    """A job that failed with a reported problem: a sweep notes it and goes on, a single run exits 2."""
+    if hydra_cfg.mode == RunMode.MULTIRUN:  # one bad input does not end the sweep
+        failed_sweep_jobs.append(f"job {hydra_cfg.job.num} ({' '.join(hydra_cfg.overrides.task)}): {problem}")
+        return
+    sys.exit(2)
 
 
 def _shutdown_ray() -> None:

@@ -8,6 +8,7 @@ retries a failed task (``ray.remote.max_retries``) without touching the finished
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
 from pathlib import Path
@@ -115,7 +116,8 @@ def reconstruct(store_path: Path, out_dir: Path, recon: dict, ray_cfg, progress:
                                                "too little of the object to fuse (a longer sequence, or one "
                                                "that sees the object from more sides, is needed); the poses "
                                                "are written")])
-        RunStore.open(store_path).mark_stage_done(name, info)
+        digest = {"sha1": file_digest(output)} if output is not None else {}  # to tell it from a file changed since
+        RunStore.open(store_path).mark_stage_done(name, {**info, **digest})
         key = "fuse_s" if name == "recon" else name + "_s"   # recon_s is the whole reconstruction's time
         seconds[key] = time.perf_counter() - mark
         log.info("%s: %s (%.1f s)", name, ", ".join(f"{k} {v}" for k, v in info.items()), seconds[key])
@@ -140,9 +142,23 @@ def stage_output_problem(name: str, store: RunStore, output: Path | None) -> str
 
             if len(trimesh.load(output, force="mesh").faces) == 0:
                 return f"{output} has no faces"
+    except GtrError as exc:  # the store names the array and what is wrong with it
+        return str(exc)
     except Exception as exc:  # a truncated file or chunk: any decoder error means "do it again"
         return f"{output or 'the stored views'} cannot be read ({type(exc).__name__}: {str(exc)[:80]})"
+    recorded = store.stage_info().get(name, {}).get("sha1")  # runs from before the digests have none
+    if recorded is not None and file_digest(output) != recorded:
+        return f"{output} is not the file this stage wrote (changed or replaced since)"
     return None
+
+
+def file_digest(path: Path) -> str:
+    """SHA-1 of a file's bytes (hex)."""
+    digest = hashlib.sha1()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def _mask_frames(store: RunStore, count: int = 6) -> list[int]:

@@ -62,8 +62,11 @@ class RunLock:
 
     def __exit__(self, *exc) -> None:
         if self._file is not None:
-            self._file.seek(0)
-            self._file.truncate()
+            try:
+                self._file.seek(0)
+                self._file.truncate()
+            except OSError:  # a full or read-only disk: the flock below is what holds the folder
+                pass
             fcntl.flock(self._file, fcntl.LOCK_UN)
             self._file.close()
             self._file = None

@@ -106,6 +106,19 @@ def test_gaussian_route_resumes_without_redoing_finished_stages(tmp_path):
     log = healed.stderr + healed.stdout
     assert "gs_fit:" not in log  # the Gaussians were fine: not fitted again
     assert "gs_views: the stored views cannot be read" in log and "gs_views: views" in log
+    # Data that decodes but is not what the stage wrote: a lost views chunk (zarr reads it back as zeros)
+    # and a mesh.ply replaced by another file.
+    mesh = (out / "mesh.ply").read_bytes()
+    next(p for p in sorted((out / "run.zarr" / "views" / "depth").rglob("*")) if p.is_file()).unlink()
+    healed = run_gtr("demo", f"output={out}", *SHORT, *small, cwd=tmp_path)
+    log = healed.stderr + healed.stdout
+    assert "gs_fit:" not in log and "holds other data than was written" in log and "gs_views: views" in log, log
+    assert (out / "mesh.ply").read_bytes() == mesh
+    (out / "mesh.ply").write_bytes((out / "input" / "gt_mesh.ply").read_bytes())
+    healed = run_gtr("demo", f"output={out}", *SHORT, *small, cwd=tmp_path)
+    log = healed.stderr + healed.stdout
+    assert "recon: " in log and "is not the file this stage wrote" in log and "gs_views:" not in log
+    assert (out / "mesh.ply").read_bytes() == mesh
 
 
 def test_multirun_sweep(tmp_path):

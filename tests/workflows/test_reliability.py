@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import errno
 import json
 import os
 import signal
@@ -15,6 +16,7 @@ import numpy as np
 import pytest
 
 from gtr.errors import GtrError
+from storage.store import RunStore
 from workflows.runlock import LOCK_NAME, RunLock
 
 GTR = str(Path(sys.executable).with_name("gtr"))
@@ -323,3 +325,61 @@ def test_a_run_stopped_while_the_object_is_out_of_view_resumes_identically(tmp_p
         summary, poses = track_then_resume(seq_dir, config, stop, tmp_path / f"partial{stop}.zarr")
         assert summary["resumed_at"] == stop
         np.testing.assert_allclose(poses, RunStore.open(reference).poses(), atol=1e-6)
+
+
+FAILING_WRITES = '''
+"""Test-only fault injection, loaded by every Python process of the run (Ray's workers included)."""
+import errno
+import os
+
+if os.environ.get("GTR_TEST_FAIL"):
+    import storage.store as _store
+
+    _method, _index, _code = os.environ["GTR_TEST_FAIL"].split(":")
+    _original = getattr(_store.RunStore, _method)
+
+    def _failing(self, index, *args, **kwargs):
+        if index == int(_index):
+            code = getattr(errno, _code)
+            raise OSError(code, os.strerror(code), str(self.path / "results"))
+        return _original(self, index, *args, **kwargs)
+
+    setattr(_store.RunStore, _method, _failing)
+'''
+
+
+@pytest.fixture(scope="module")
+def single_run_poses(tmp_path_factory) -> np.ndarray:
+    out = tmp_path_factory.mktemp("single") / "run"
+    subprocess.run([GTR, "demo", f"output={out}", *SHORT], cwd=out.parent, check=True, capture_output=True,
+                   timeout=600)
+    return poses(out)
+
+
+@pytest.mark.parametrize("method, index, code, inline", [("write_result", 6, "EROFS", False),
+                                                          ("write_frame", 9, "ENOSPC", True)])
+def test_a_folder_that_turns_read_only_or_full_mid_run_is_one_line_and_resumes(tmp_path, single_run_poses, method,
+                                                                                 index, code, inline):
+    """A run folder that turned read-only (or a disk that filled up) during tracking or ingest once ended
+    in an 85-line zarr traceback, exit 1. Measured outside the tests with a real full disk (a 2.5 MB
+    tmpfs): the same line, and the resumed run's poses equal a single run's."""
+    hook = tmp_path / "hook"
+    hook.mkdir()
+    (hook / "sitecustomize.py").write_text(FAILING_WRITES)
+    out = tmp_path / "run"
+    args = [GTR, "demo", f"output={out}", *SHORT, *(["ray.inline=true"] if inline else [])]
+    env = {**os.environ, "PYTHONPATH": f"{hook}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+           "GTR_TEST_FAIL": f"{method}:{index}:{code}"}
+    failed = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=600, env=env)
+    stage = "tracking" if method == "write_result" else "ingest"
+    assert failed.returncode == 2 and "Traceback" not in failed.stderr, failed.stderr[-3000:]
+    errors = [line for line in failed.stderr.splitlines() if line.startswith("gtr: error:")]
+    assert errors == [f"gtr: error: {out / 'run.zarr' / 'results'}: {os.strerror(getattr(errno, code))} "
+                      f"during {stage}; everything stored before it is kept: free space or make the folder "
+                      "writable, then run the same command to resume"], failed.stderr[-3000:]
+    store = RunStore.open(out / "run.zarr", mode="r")
+    done = store.frames_done("track" if stage == "tracking" else "ingest")
+    assert done[:index].all() and not done[index:].any()  # what was written before the failure is kept
+    resumed = subprocess.run(args, cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    np.testing.assert_allclose(poses(out), single_run_poses, atol=1e-9)
