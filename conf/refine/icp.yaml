@@ -32,6 +32,7 @@ anchor_points: 5.0
 anchor_points_lost: 1000.0
 lost_anchor: unobservable        # lost frames hold the prediction only in the directions
 lost_observable_ratio: 0.05      # the geometry cannot see (eigenvalue share of JᵀJ below this), or in all
+lost_observable_ratio_translation: 0.01  # the bar for translation-like directions: a can's axial slide (rim, top) is seen weakly, its spin not at all
 coast_window: 25                 # unobservable: lost frames coast on the mean motion of this many poses
 coast_break_deg: 1.5             # a lost frame corrected by more than this outside the blind direction ends the coasting
 splat:

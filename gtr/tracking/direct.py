@@ -178,7 +178,7 @@ def anchor_terms(pose: np.ndarray, start: np.ndarray, anchors_obj: np.ndarray) -
 
 
 def unobservable_anchor(pose: np.ndarray, geometric: GeometricTarget, weight_points: float, sigma_m: float,
-                        min_ratio: float = 0.05) -> np.ndarray:
+                        min_ratio: float = 0.05, min_ratio_translation: float | None = None) -> np.ndarray:
     """6x6 information matrix (left camera-frame tangent [ω, v]) that ties the pose to its start only
     along the directions the point-to-plane geometry does not constrain (a cylinder's spin, a plane's
     slide), as firmly as ``weight_points`` correspondences of noise ``sigma_m`` would.
@@ -187,12 +187,15 @@ def unobservable_anchor(pose: np.ndarray, geometric: GeometricTarget, weight_poi
     ``min_ratio`` of the largest eigenvalue of JᵀJ a direction counts as unobserved. The centre is moved
     onto the axis of the weakest rotation-like direction (a can's symmetry axis), so that a spin there is
     a pure rotation in this metric and plain shifts, which the geometry sees, stay free.
+    ``min_ratio_translation`` (None: ``min_ratio``) is the bar for translation-like directions: a can's
+    slide along its axis is seen by its rim and top, weakly but truly, where its spin is not seen at all.
     """
-    to_scaled, blind = _blind_directions(pose, geometric, min_ratio)[:2]
+    to_scaled, blind = _blind_directions(pose, geometric, min_ratio, min_ratio_translation)[:2]
     return (weight_points / sigma_m ** 2) * to_scaled.T @ blind @ blind.T @ to_scaled
 
 
-def _blind_directions(pose: np.ndarray, geometric: GeometricTarget, min_ratio: float
+def _blind_directions(pose: np.ndarray, geometric: GeometricTarget, min_ratio: float,
+                      min_ratio_translation: float | None = None
                       ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
     """(6x6 scaling to metres, the blind directions [6, k] in that scaling, the weakest rotation-like
     blind direction as (unit axis, a point on it), camera frame, or None): see :func:`unobservable_anchor`."""
@@ -206,7 +209,11 @@ def _blind_directions(pose: np.ndarray, geometric: GeometricTarget, min_ratio: f
         to_scaled = _centred_scaling(centre, radius)  # s = [r ω, v + ω × c]
         from_scaled = np.linalg.inv(to_scaled)
         values, vectors = np.linalg.eigh(from_scaled.T @ information @ from_scaled)
-        return to_scaled, vectors[:, values < min_ratio * values.max()]
+        blind = values < min_ratio * values.max()
+        if min_ratio_translation is not None:
+            rotation_like = np.linalg.norm(vectors[:3], axis=0) > 0.5
+            blind &= rotation_like | (values < min_ratio_translation * values.max())
+        return to_scaled, vectors[:, blind]
 
     to_scaled, blind = blind_directions(centroid)
     axis = None

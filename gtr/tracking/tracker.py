@@ -127,6 +127,7 @@ class TrackerConfig:
     velocity_window: int = 5                # poses averaged by the constant-velocity prediction
     lost_anchor: str = "unobservable"       # lost frames: hold the prediction in unobservable | all directions
     lost_observable_ratio: float = 0.05     # ... unobservable: eigenvalue below this share of the largest
+    lost_observable_ratio_translation: float = 0.01  # ... the bar for translation-like directions (a can's axial slide)
     coast_window: int = 25                  # ... unobservable: poses whose mean motion lost frames coast on
     coast_break_deg: float = 1.5            # ... a geometric correction above this outside the blind direction
                                             #     (the motion changed) stops the blind coasting (0 = never)
@@ -704,7 +705,7 @@ class OnlineTracker:
             lost = bool(frame.flags & FLAG_LOST)
             anchor = cfg.anchor_points_lost if lost and cfg.lost_anchor == "all" else cfg.anchor_points
             blind = unobservable_anchor(refined, geometric, cfg.anchor_points_lost, cfg.geometric_sigma_m,
-                                        cfg.lost_observable_ratio) \
+                                        cfg.lost_observable_ratio, cfg.lost_observable_ratio_translation) \
                 if lost and cfg.lost_anchor == "unobservable" else None
             # Coarse-to-fine image levels in the first round; later rounds only polish at the finest.
             levels = cfg.photometric_blur_px if round_index == 0 else cfg.photometric_blur_px[-1:]

@@ -127,3 +127,23 @@ def test_spin_scan_finds_the_spin_from_the_print_and_says_when_it_cannot(bottle_
     kept, none = spin_scan(start, seq.K, target, flat, axis, 8.0, 0.5, min_gain=0.0, min_distinct=0.15)
     assert none is None and np.array_equal(kept, start)
 
+
+
+def test_a_lost_frame_slides_back_along_the_axis_its_rim_sees_and_keeps_the_spin(bottle_sequence):
+    """A bottle's axial slide is seen by its shoulders and rim, weakly but truly (eigenvalue share ~0.03
+    of the strongest direction), its spin not at all (~0.001). With one bar for both (0.05) a lost frame
+    held the slide of its prediction too, and a coasted prediction that slid (dev spray s1002: 42 mm along
+    its axis) never came back; the translation bar (0.01) frees it."""
+    seq, cur = bottle_sequence, 5
+    truth = seq.gt_pose(cur)
+    geometric = _bottle_geometry(seq, cur)
+    axis = truth[:3, :3] @ [0.0, 0.0, 1.0]
+    spun = truth @ make_pose(rotation_about([0, 0, 1], np.radians(2.0)), np.zeros(3))
+    start = make_pose(np.eye(3), 0.003 * axis) @ spun           # 3 mm along the axis, 2° of spin
+    results = {}
+    for bar in (None, 0.01):
+        anchor = unobservable_anchor(start, geometric, 1000.0, 0.001, 0.05, bar)
+        results[bar] = align(start, seq.K, None, None, geometric, 0.001, blind_anchor=anchor).ob_in_cam
+    slide = {bar: abs(float((pose[:3, 3] - spun[:3, 3]) @ axis)) for bar, pose in results.items()}
+    assert slide[None] > 0.002 and slide[0.01] < 0.0005, slide
+    assert geodesic_deg(results[0.01][:3, :3], spun[:3, :3]) < 0.2  # the spin is still the prediction's
