@@ -322,14 +322,16 @@ class RunStore:
         n = len(views)
         h, w = views[0][1].shape if n else (0, 0)
         views_group.create_array("K", data=np.asarray(K, np.float64))
-        views_group.create_array("rgb", data=np.stack([v[0] for v in views]).astype(np.uint8),
-                                 chunks=(1, h, w, 3), compressors=_FAST)
-        views_group.create_array("depth", data=np.stack([v[1] for v in views]).astype(np.float32),
-                                 chunks=(1, h, w), compressors=_FAST)
-        views_group.create_array("mask", data=np.stack([v[2] for v in views]).astype(np.uint8),
-                                 chunks=(1, h, w), compressors=_FAST)
-        views_group.create_array("ob_in_cam", data=np.stack([v[3] for v in views]).astype(np.float64))
-        views_group.attrs["crc32"] = {name: _crc32(np.asarray(views_group[name][...])) for name in VIEW_ARRAYS}
+        arrays = {"rgb": (np.stack([v[0] for v in views]).astype(np.uint8), (1, h, w, 3)),
+                  "depth": (np.stack([v[1] for v in views]).astype(np.float32), (1, h, w)),
+                  "mask": (np.stack([v[2] for v in views]).astype(np.uint8), (1, h, w)),
+                  "ob_in_cam": (np.stack([v[3] for v in views]).astype(np.float64), None)}
+        for name, (values, chunks) in arrays.items():
+            if chunks is None:
+                views_group.create_array(name, data=values)
+            else:
+                views_group.create_array(name, data=values, chunks=chunks, compressors=_FAST)
+        views_group.attrs["crc32"] = {name: _crc32(values) for name, (values, _) in arrays.items()}  # of what was written
         views_group.attrs["count"] = n  # written last: a half-written group has no count
 
     def views(self) -> tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], np.ndarray] | None:
