@@ -110,14 +110,18 @@ def sweep_configs(sweeps: list[str]) -> list[tuple[str, list[str]]]:
     return [(" ".join(combo), list(combo)) for combo in itertools.product(*axes)]
 
 
-def track_sequence(seq: Sequence, config: TrackerConfig, first_mask_only: bool = False) -> dict:
+def track_sequence(seq: Sequence, config: TrackerConfig, first_mask_only: bool = False,
+                   first_mask: np.ndarray | None = None) -> dict:
     """Run the online tracker over ``seq``; poses [N, 4, 4], flags, keyframes, masks used, frames/s.
-    ``first_mask_only``: the tracker gets frame 0's mask only and propagates the others."""
+    ``first_mask_only``: the tracker gets frame 0's mask only and propagates the others; ``first_mask``:
+    frame 0's mask instead of the sequence's (e.g. one made from a prompt)."""
     tracker = OnlineTracker(seq.K, config)
     poses, flags, keyframes, masks, confidence = [], [], [], [], []
     start = time.perf_counter()
     for i in range(len(seq)):
         given = seq.mask(i) if i == 0 or not first_mask_only else None
+        if i == 0 and first_mask is not None:
+            given = first_mask
         result = tracker.step(seq.rgb(i), seq.depth_m(i), given, index=i)
         poses.append(result.ob_in_cam)
         flags.append(result.flags)

@@ -22,7 +22,7 @@ from gtr.synth.generate import SynthSpec, generate_sequence
 from gtr.synth.trajectory import TurntableTrajectory
 from storage.store import RunStore
 from gtr.metrics.report import evaluate_run
-from workflows.ingest import ingest_sequence
+from workflows.ingest import first_mask_from_prompt, ingest_sequence
 from workflows.outputs import write_pose_outputs
 from workflows.reconstruct import reconstruct, write_report
 from workflows.runlock import install_stop_handlers, raise_if_interrupted
@@ -76,9 +76,12 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
 
     mark = _stage("validation")
     depth_scale = float(cfg.get("depth_scale", 0.001))
-    seq = open_sequence(seq_dir, check_images=bool(cfg.validate_images), depth_scale_m=depth_scale)
+    prompt = cfg.get("first_mask")
+    seq = open_sequence(seq_dir, check_images=bool(cfg.validate_images), depth_scale_m=depth_scale,
+                        first_mask_required=not prompt)
     for warning in seq.warnings:
         log.warning("%s", warning)
+    first_mask = str(first_mask_from_prompt(seq, prompt, out_dir)) if prompt else None
     timings["validate_s"] = time.perf_counter() - mark
     log.info("sequence %s: %d frames %dx%d, GT poses: %s", seq.root, len(seq), seq.width, seq.height,
              "yes" if seq.has_gt_poses else "no")
@@ -93,7 +96,7 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
     mark = _stage("ingest")
     store_path = out_dir / "run.zarr"
     result = run_stage(cfg.ray, remote_options(cfg.ray), ingest_sequence, str(seq.root), str(store_path),
-                       bool(cfg.progress), depth_scale)
+                       bool(cfg.progress), depth_scale, first_mask)
     timings["ingest_s"] = time.perf_counter() - mark
     log.info("ingest: %d frames written; store: %s", result["written"], result["status"])
 

@@ -159,12 +159,14 @@ def _stems(folder: Path, suffixes: tuple[str, ...]) -> dict[str, Path]:
     return {p.stem: p for p in sorted(folder.iterdir()) if p.suffix.lower() in suffixes and p.is_file()}
 
 
-def open_sequence(root: str | Path, check_images: bool = True, depth_scale_m: float = DEPTH_UNIT_M) -> Sequence:
+def open_sequence(root: str | Path, check_images: bool = True, depth_scale_m: float = DEPTH_UNIT_M,
+                  first_mask_required: bool = True) -> Sequence:
     """Validate a sequence folder and return a lazily-reading ``Sequence``.
 
     With ``check_images`` every image is decoded once to catch corrupt files and size mismatches;
     all problems are collected and raised together as one ``SequenceError``. ``depth_scale_m``: metres
-    per depth PNG unit (0.001 = millimetres; TUM RGB-D: 0.0002).
+    per depth PNG unit (0.001 = millimetres; TUM RGB-D: 0.0002). ``first_mask_required`` false (the first
+    mask comes from a prompt): ``masks/`` and frame 0's mask may be missing.
     """
     root = Path(root)
     if not root.is_dir():
@@ -175,7 +177,7 @@ def open_sequence(root: str | Path, check_images: bool = True, depth_scale_m: fl
                                                      f"(expected {low:g}..{high:g}; 0.001 = millimetres)")])
     problems: list[Problem] = []
     warnings: list[Problem] = []
-    for sub in ("rgb", "depth", "masks"):
+    for sub in ("rgb", "depth", "masks") if first_mask_required else ("rgb", "depth"):
         if not (root / sub).is_dir():
             problems.append(Problem(root / sub, "missing folder"))
     if problems:
@@ -183,7 +185,7 @@ def open_sequence(root: str | Path, check_images: bool = True, depth_scale_m: fl
 
     rgb = _stems(root / "rgb", RGB_SUFFIXES)
     depth = _stems(root / "depth", (".png",))
-    masks = _stems(root / "masks", (".png", ".jpg"))
+    masks = _stems(root / "masks", (".png", ".jpg")) if (root / "masks").is_dir() else {}
     if not rgb:
         raise SequenceError([Problem(root / "rgb", "contains no .png or .jpg frame")])
     frame_ids = sorted(rgb)
@@ -196,7 +198,7 @@ def open_sequence(root: str | Path, check_images: bool = True, depth_scale_m: fl
     except SequenceError as exc:
         problems.extend(exc.problems)
     first = frame_ids[0]
-    if first not in masks:
+    if first not in masks and first_mask_required:
         problems.append(Problem(root / "masks" / f"{first}.png", "missing first-frame mask (frame 0 needs one)"))
 
     height = width = 0

@@ -6,6 +6,7 @@ import json
 import logging
 from pathlib import Path
 
+import cv2
 import numpy as np
 import trimesh
 
@@ -57,11 +58,16 @@ def load_gt_mesh(path: Path | None) -> trimesh.Trimesh | None:
     return mesh
 
 
-def model_points(seq: Sequence, gt_mesh: trimesh.Trimesh | None) -> np.ndarray:
-    """GT-object-frame points for ADD/ADD-S: GT mesh samples, else frame 0's masked depth in the GT frame."""
+def model_points(seq: Sequence, gt_mesh: trimesh.Trimesh | None, first_mask: np.ndarray | None = None
+                 ) -> np.ndarray:
+    """GT-object-frame points for ADD/ADD-S: GT mesh samples, else frame 0's masked depth in the GT frame
+    (its mask: the sequence's, else ``first_mask``, the one the run used)."""
     if gt_mesh is not None:
         return sample_surface(gt_mesh, MODEL_POINTS, seed=0)
-    cam_points = backproject(seq.depth_m(0), seq.K, seq.mask(0))
+    mask = seq.mask(0) if seq.mask(0) is not None else first_mask
+    if mask is None:
+        raise GtrError([Problem(seq.root / "masks", "ADD needs a GT mesh or frame 0's mask; neither is there")])
+    cam_points = backproject(seq.depth_m(0), seq.K, mask)
     rng = np.random.default_rng(0)
     cam_points = cam_points[rng.choice(len(cam_points), min(MODEL_POINTS, len(cam_points)), replace=False)]
     return transform_points(invert_pose(seq.gt_pose(0)), cam_points)
@@ -70,7 +76,7 @@ def model_points(seq: Sequence, gt_mesh: trimesh.Trimesh | None) -> np.ndarray:
 def evaluate_run(run_dir: str | Path, sequence: str | Path, write: bool = True) -> dict:
     """Pose metrics (and shape metrics when both meshes exist) of ``run_dir`` against ``sequence``."""
     run_dir = Path(run_dir)
-    seq = open_sequence(sequence, check_images=False)
+    seq = open_sequence(sequence, check_images=False, first_mask_required=False)  # (a prompt's run: none)
     gt = seq.gt_poses()
     if gt is None:
         raise GtrError([Problem(seq.root / "annotated_poses", "ground-truth poses missing for some or all frames")])
@@ -80,7 +86,9 @@ def evaluate_run(run_dir: str | Path, sequence: str | Path, write: bool = True) 
     pred = read_pose_folder(pose_dir, seq.frame_ids)
     gt_mesh = load_gt_mesh(seq.gt_mesh_path)
     metrics: dict = {"sequence": str(seq.root), "frames": len(seq)}
-    poses = evaluate_poses(pred, gt, model_points(seq, gt_mesh))
+    prompt_mask = run_dir / "first_mask.png"  # the run's first mask came from a prompt
+    first_mask = cv2.imread(str(prompt_mask), cv2.IMREAD_GRAYSCALE) > 0 if prompt_mask.is_file() else None
+    poses = evaluate_poses(pred, gt, model_points(seq, gt_mesh, first_mask))
     metrics.update(poses.summary())
     mesh_path = run_dir / "mesh.ply"
     if gt_mesh is not None and mesh_path.is_file():

@@ -216,3 +216,46 @@ def test_first_mask_only_run_writes_object_and_occluder_masks(tmp_path):
     assert metrics["R_err_deg"] < 3.2 and metrics["precision"] > 0.9, metrics
     report = cv2.imread(str(out / "report.png"))
     assert report.shape[0] == 3 * 256  # 3DGS row, mesh row, mask row
+
+
+def test_a_run_started_from_a_box_prompt_tracks_as_the_one_from_the_first_mask(tmp_path):
+    """No masks/ at all, frame 0's mask from ``first_mask=box:...``: the mask and its overlay land in the run
+    folder, the run tracks within 0.2° of the run given the true first mask (both propagate the rest), a
+    rerun resumes, and a box on nothing is one line naming frame 0's image, exit 2."""
+    import cv2
+    import shutil
+
+    from gtr.synth.generate import SynthSpec, generate_sequence
+    from gtr.synth.trajectory import TurntableTrajectory
+
+    spec = SynthSpec(object="box", frames=16, width=320, height=240, variety="random", seed=1001,
+                     trajectory=TurntableTrajectory(turn_deg=60.0, tilt_deg=20.0))
+    full = generate_sequence(spec, tmp_path / "full", progress=False)
+    truth = open_sequence(full).mask(0)
+    given, bare = Path(shutil.copytree(full, tmp_path / "given")), Path(shutil.copytree(full, tmp_path / "bare"))
+    for path in sorted((given / "masks").glob("*.png"))[1:]:
+        path.unlink()  # the true first mask only
+    shutil.rmtree(bare / "masks")
+    ys, xs = np.nonzero(truth)
+    box = f"[{xs.min() - 12},{ys.min() - 12},{xs.max() + 13},{ys.max() + 13}]"  # Hydra's list: a box
+    common = ["recon=keyframe_tsdf", "progress=false"]
+    run_gtr(f"input={given}", f"output={tmp_path / 'run_given'}", *common, cwd=tmp_path)
+    out = tmp_path / "run_box"
+    run_gtr(f"input={bare}", f"output={out}", f"first_mask={box}", *common, cwd=tmp_path)
+    mask = cv2.imread(str(out / "first_mask.png"), cv2.IMREAD_GRAYSCALE) > 0
+    assert np.count_nonzero(mask & truth) / np.count_nonzero(mask | truth) >= 0.9
+    assert cv2.imread(str(out / "first_mask_overlay.png")).shape == (240, 320, 3)
+    from_box = json.loads((out / "metrics.json").read_text())
+    from_mask = json.loads((tmp_path / "run_given" / "metrics.json").read_text())
+    assert from_mask["R_err_deg"] < 2.0, from_mask
+    assert abs(from_box["R_err_deg"] - from_mask["R_err_deg"]) <= 0.2, (from_box, from_mask)
+    again = run_gtr(f"input={bare}", f"output={out}", f"first_mask={box}", *common, cwd=tmp_path)
+    assert "ingest: 0 frames written" in again.stderr + again.stdout
+    empty = subprocess.run([GTR, f"input={bare}", f"output={tmp_path / 'run_empty'}", "first_mask='box:0,0,20,20'",
+                            *common], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    lines = [line for line in empty.stderr.splitlines() if line.startswith("gtr: error")]
+    assert empty.returncode == 2 and len(lines) == 1, empty.stderr[-2000:]
+    assert "rgb/000000.png" in lines[0] and "first_mask=box:0,0,20,20" in lines[0], lines
+    missing = subprocess.run([GTR, f"input={bare}", f"output={tmp_path / 'run_none'}", *common],
+                             capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert missing.returncode == 2 and "masks: missing folder" in missing.stderr, missing.stderr[-2000:]
