@@ -3,6 +3,9 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# Where the CPU build of torch comes from. This machine finds torch-2.13.0+cpu through pip's find-links;
+# elsewhere `make venv TORCH_INDEX=https://download.pytorch.org/whl/cpu` (plain PyPI gives the CUDA build).
+TORCH_INDEX ?=
 
 .PHONY: venv demo test bench clean
 
@@ -12,7 +15,7 @@ $(STAMP): pyproject.toml
 		(apt-get update -q >/dev/null && apt-get install -y -q libusb-1.0-0 >/dev/null)) || \
 		(echo "gtr: please install libusb-1.0-0 (needed by open3d)"; exit 1)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install -q -e '.[test]'
+	$(BIN)/pip install -q $(if $(TORCH_INDEX),--extra-index-url $(TORCH_INDEX)) -e '.[test]'
 	touch $(STAMP)
 
 venv: $(STAMP)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import logging
 import os
 import shutil
 import subprocess
@@ -33,6 +34,7 @@ def load() -> ctypes.CDLL | None:
         return None
     compiler = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if compiler is None:
+        _slow_path("no C compiler found (set CC, or install gcc)")
         return None
     digest = hashlib.sha256(SOURCE.read_bytes()).hexdigest()[:16]
     target = _cache_dir() / f"composite-{digest}.so"
@@ -43,6 +45,8 @@ def load() -> ctypes.CDLL | None:
             cmd = [compiler, "-O3", "-fopenmp", "-shared", "-fPIC", str(SOURCE), "-o", str(built), "-lm"]
             result = subprocess.run(cmd, capture_output=True, text=True)
             if result.returncode != 0:
+                message = (result.stderr or result.stdout).strip().splitlines()
+                _slow_path(f"`{' '.join(cmd)}` failed: {' | '.join(message[:3]) or f'exit {result.returncode}'}")
                 return None
             os.replace(built, target)   # atomic: concurrent builders never load a half-written file
     lib = ctypes.CDLL(str(target))
@@ -50,6 +54,12 @@ def load() -> ctypes.CDLL | None:
     lib.composite_backward.restype = None
     lib.build_pairs.restype = None
     return lib
+
+
+def _slow_path(reason: str) -> None:
+    """Say once per process why the kernel is missing: the fallback is 4–50x slower, not wrong."""
+    logging.getLogger("gtr").warning("the compiled compositing kernel is unavailable: %s; 3DGS falls back to "
+                                     "the pure-torch path (same results, 4-50x slower)", reason)
 
 
 def available() -> bool:
