@@ -5,6 +5,7 @@
     gtr synth --object can --frames 120 --noise real --out DIR
     gtr eval RUN_DIR SEQ_DIR                    metrics.json of a run against a sequence's GT
     gtr convert kinect SRC DST                  slambook-style Kinect folder -> sequence layout
+    gtr convert rosbag BAG DST --rgb T --depth T --info T   ROS 1 / ROS 2 bag -> sequence layout
     gtr status RUN_DIR [--settings]             what the run store holds (for resuming), stage fingerprints
     gtr bench --out bench                       the benchmark table (multirun + odometry baseline)
     gtr batch --out SWEEP input=A,B tracker=auto,points   every (input x config) as its own Ray job
@@ -20,7 +21,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from gtr.errors import GtrError
+from gtr.errors import GtrError, Problem
 
 SUBCOMMANDS = ("synth", "eval", "convert", "status")
 
@@ -44,9 +45,17 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("run_dir", type=Path)
     ev.add_argument("sequence", type=Path)
     conv = sub.add_parser("convert", help="convert other layouts into the gtr sequence layout")
-    conv.add_argument("kind", choices=("kinect",))
-    conv.add_argument("src", type=Path)
-    conv.add_argument("dst", type=Path)
+    conv.add_argument("kind", choices=("kinect", "rosbag"),
+                      help="kinect: slambook-style folder; rosbag: a ROS 1 .bag or ROS 2 bag folder")
+    conv.add_argument("src", type=Path, help="the folder or bag to read")
+    conv.add_argument("dst", type=Path, help="the sequence folder to write")
+    conv.add_argument("--rgb", help="rosbag: colour topic (sensor_msgs/Image or CompressedImage)")
+    conv.add_argument("--depth", help="rosbag: depth topic registered to colour (16UC1 or 32FC1 Image)")
+    conv.add_argument("--info", help="rosbag: the colour camera's sensor_msgs/CameraInfo topic")
+    conv.add_argument("--max-dt-ms", type=float, default=20.0,
+                      help="rosbag: colour and depth pair only this close in header time (ms)")
+    conv.add_argument("--depth-scale", type=float, default=0.001,
+                      help="rosbag: metres per unit of 16UC1 depth (0.001 = millimetres)")
     status = sub.add_parser("status", help="show what a run store holds")
     status.add_argument("run_dir", type=Path)
     status.add_argument("--settings", action="store_true",
@@ -69,6 +78,16 @@ def _subcommand(argv: list[str]) -> int:
 
         metrics = evaluate_run(args.run_dir, args.sequence)
         print(json.dumps({k: v for k, v in metrics.items() if k != "per_frame"}, indent=2))
+    elif args.command == "convert" and args.kind == "rosbag":
+        from gtr.io.rosbag import convert_rosbag
+
+        missing = [f"--{name}" for name in ("rgb", "depth", "info") if not getattr(args, name)]
+        if missing:
+            raise GtrError([Problem(args.src, f"gtr convert rosbag needs {' '.join(missing)} (topic names)")])
+        done = convert_rosbag(args.src, args.dst, args.rgb, args.depth, args.info, args.max_dt_ms / 1000.0,
+                              args.depth_scale)
+        print(f"wrote {done.frames} frames to {done.root} ({done.skipped} colour frame(s) without depth within "
+              f"{args.max_dt_ms:g} ms skipped); no masks: add masks/ or run with first_mask=[x0,y0,x1,y1]")
     elif args.command == "convert":
         from gtr.io.kinect import convert_kinect_folder
 
