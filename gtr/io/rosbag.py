@@ -6,7 +6,8 @@ bgra8, mono8) or ``sensor_msgs/CompressedImage`` (JPEG/PNG). Depth: ``sensor_msg
 (metres); it must already be registered to the colour camera (e.g. RealSense's
 ``aligned_depth_to_color``) — same size as colour. Intrinsics: K of the first ``sensor_msgs/CameraInfo``
 on ``--info``. Each colour frame is paired with the depth frame nearest in header time, within
-``max_dt_s``; colour frames without one are skipped (counted). Frame ids are 000000, 000001, ...;
+``max_dt_s``; colour frames without one are skipped (counted). Two passes over the bag (stamps, then
+images), so that only the frames in flight are held in memory, not the recording. Frame ids are 000000, 000001, ...;
 ``timestamps.txt`` holds ``frame_id colour_stamp_s depth_stamp_s`` per frame. No masks are written: give
 one per frame in ``masks/`` or run with ``first_mask=[x0,y0,x1,y1]``.
 """
@@ -109,45 +110,68 @@ def convert_rosbag(bag: str | Path, dst: str | Path, rgb_topic: str, depth_topic
         if missing:
             raise SequenceError([Problem(bag, f"has no topic {t} (it has: {', '.join(sorted(topics))})")
                                  for t in missing])
-        K, colour, depth = None, [], []
         wanted = [c for c in reader.connections if c.topic in (rgb_topic, depth_topic, info_topic)]
+        # Pass 1: header stamps only (no image is kept), and the pairing.
+        K, colour_times, depth_times = None, [], []
         for connection, _, raw in reader.messages(connections=wanted):
             message = reader.deserialize(raw, connection.msgtype)
             if connection.topic == info_topic:
                 K = camera_matrix(message) if K is None else K
-            elif connection.topic == rgb_topic:
-                colour.append((stamp_s(message), raw, connection))
             else:
-                depth.append((stamp_s(message), raw, connection))
+                (colour_times if connection.topic == rgb_topic else depth_times).append(stamp_s(message))
         if K is None:
             raise SequenceError([Problem(bag, f"{info_topic}: no CameraInfo message")])
-        if not colour or not depth:
-            raise SequenceError([Problem(bag, f"{rgb_topic if not colour else depth_topic}: no messages")])
-        depth_times = np.array([t for t, _, _ in depth])
-        writer, written, skipped, lines = None, 0, 0, []
-        for time_s, raw, connection in colour:
-            nearest = int(np.argmin(np.abs(depth_times - time_s)))
-            if abs(depth_times[nearest] - time_s) > max_dt_s:
-                skipped += 1
-                continue
-            try:
-                rgb = decode_colour(reader.deserialize(raw, connection.msgtype), connection.msgtype)
-                depth_time, depth_raw, depth_connection = depth[nearest]
-                metres = decode_depth_m(reader.deserialize(depth_raw, depth_connection.msgtype), depth_scale_m)
-            except ValueError as exc:
-                raise SequenceError([Problem(bag, str(exc))]) from None
+        if not colour_times or not depth_times:
+            raise SequenceError([Problem(bag, f"{rgb_topic if not colour_times else depth_topic}: no messages")])
+        depth_array = np.array(depth_times)
+        pairs: dict[int, int] = {}  # colour message k -> depth message j
+        for k, time_s in enumerate(colour_times):
+            j = int(np.argmin(np.abs(depth_array - time_s)))
+            if abs(depth_array[j] - time_s) <= max_dt_s:
+                pairs[k] = j
+        if not pairs:
+            raise SequenceError([Problem(bag, f"no colour frame has a depth frame within {max_dt_s * 1000:g} ms")])
+        names = {k: frame_name(n) for n, k in enumerate(sorted(pairs))}
+        needed = {}  # depth message j -> the colour messages that take it
+        for k, j in pairs.items():
+            needed.setdefault(j, []).append(k)
+        # Pass 2: each frame written once both halves have been read; only those in flight are held.
+        writer = SequenceWriter(dst, K)
+        colours: dict[int, np.ndarray] = {}
+        depths: dict[int, np.ndarray] = {}
+        left = {j: len(ks) for j, ks in needed.items()}
+        counts = {rgb_topic: -1, depth_topic: -1}
+
+        def write(k: int) -> None:
+            j = pairs[k]
+            rgb, metres = colours.pop(k), depths[j]
             if metres.shape != rgb.shape[:2]:
                 raise SequenceError([Problem(bag, f"{depth_topic} is {metres.shape[1]}x{metres.shape[0]}, "
                                                   f"{rgb_topic} {rgb.shape[1]}x{rgb.shape[0]}: the depth must be "
                                                   "registered to the colour camera (e.g. aligned_depth_to_color)")])
-            writer = writer or SequenceWriter(dst, K)
-            name = frame_name(written)
-            writer.write(name, rgb, np.clip(np.round(metres * 1000.0), 0, 65535).astype(np.uint16))
-            lines.append(f"{name} {time_s:.9f} {depth_time:.9f}")
-            written += 1
-        if not written:
-            raise SequenceError([Problem(bag, f"no colour frame has a depth frame within {max_dt_s * 1000:g} ms")])
+            writer.write(names[k], rgb, np.clip(np.round(metres * 1000.0), 0, 65535).astype(np.uint16))
+            left[j] -= 1
+            if not left[j]:
+                del depths[j]
+
+        for connection, _, raw in reader.messages(connections=[c for c in wanted if c.topic != info_topic]):
+            counts[connection.topic] += 1
+            index = counts[connection.topic]
+            try:
+                if connection.topic == rgb_topic and index in pairs:
+                    colours[index] = decode_colour(reader.deserialize(raw, connection.msgtype), connection.msgtype)
+                    if pairs[index] in depths:
+                        write(index)
+                elif connection.topic == depth_topic and index in needed:
+                    depths[index] = decode_depth_m(reader.deserialize(raw, connection.msgtype), depth_scale_m)
+                    for k in needed[index]:
+                        if k in colours:
+                            write(k)
+            except ValueError as exc:
+                raise SequenceError([Problem(bag, str(exc))]) from None
+        lines = [f"{names[k]} {colour_times[k]:.9f} {depth_times[pairs[k]]:.9f}" for k in sorted(pairs)]
         (Path(dst) / "timestamps.txt").write_text("# frame_id colour_stamp_s depth_stamp_s\n" + "\n".join(lines) + "\n")
+        written, skipped = len(pairs), len(colour_times) - len(pairs)
         return BagConversion(Path(dst), written, skipped)
     finally:
         reader.close()
