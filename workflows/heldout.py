@@ -49,6 +49,7 @@ ICP = "open3d point-to-plane ICP"
 BASELINES = (ODOMETRY, ICP)
 BASELINE_TSDF_STRIDE = 4
 FIRST_MASK = "[first mask]"  # method label suffix of the first-mask-only runs
+PERTURBED = "[mask -1 px #{}]"  # method label suffix of the runs with frame 0's mask one pixel short (--perturb)
 
 
 @dataclass(frozen=True)
@@ -76,6 +77,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(the rest propagated by the tracker; the baselines always get every mask)")
     p.add_argument("--variant", action="append", default=[],
                    help="one more gtr config to run beside the defaults: space-separated overrides (repeatable)")
+    p.add_argument("--perturb", type=int, default=0,
+                   help="each gtr method N more times with frame 0's mask short of one pixel (its k-th, row-major, "
+                        "k = 1..N): a low-texture symmetric object's spin can move by degrees on that alone, so "
+                        "per-sequence differences below that spread are chance (README Results, session 16)")
     p.add_argument("--jobs", type=int, default=1,
                    help="sequences run at once as Ray tasks of 1 CPU each on a private local Ray (1 = in this "
                         "process, one after another)")
@@ -190,9 +195,12 @@ def run_case(case: Case, args, configs: list[tuple[str, list[str]]], baselines: 
     if "first" in mask_modes:
         first = [(f"{name} {FIRST_MASK}", overrides, True) for name, overrides, _ in methods]
         methods = (methods if "per_frame" in mask_modes else []) + first
+    methods = [(*m, 0) for m in methods] + [(f"{name} {PERTURBED.format(k)}", overrides, first_only, k)
+                                            for name, overrides, first_only in methods
+                                            for k in range(1, getattr(args, "perturb", 0) + 1)]
     if baselines:
-        methods += [(b, None, False) for b in BASELINES]
-    for method, overrides, first_mask_only in methods:
+        methods += [(b, None, False, 0) for b in BASELINES]
+    for method, overrides, first_mask_only, perturbed in methods:
         cache = args.out / "cases" / f"{case.folder_name}__{method.replace(' ', '_').replace('=', '-')}.json"
         if cache.is_file():
             rows.append(json.loads(cache.read_text()))
@@ -206,7 +214,8 @@ def run_case(case: Case, args, configs: list[tuple[str, list[str]]], baselines: 
             row = evaluate_case(seq, poses, list(range(0, len(seq), BASELINE_TSDF_STRIDE)))
             extra = {}
         else:
-            tracked = track_sequence(seq, composed_config(overrides), first_mask_only)
+            tracked = track_sequence(seq, composed_config(overrides), first_mask_only,
+                                     one_pixel_short(seq.mask(0), perturbed) if perturbed else None)
             fps = tracked["fps"]
             row = evaluate_case(seq, tracked["poses"], tracked["keyframes"], tracked["masks"])
             flags = tracked["flags"]
@@ -222,6 +231,35 @@ def run_case(case: Case, args, configs: list[tuple[str, list[str]]], baselines: 
         cache.write_text(json.dumps(row, default=float))
         rows.append(row)
     return rows
+
+
+def perturbation_table(rows_by_split: dict[str, list[dict]], objects: list[str]) -> str:
+    """Markdown per (split, class, gtr method): median and worst over the sequences of the spread (max −
+    min, degrees) of the rotation error over the method's run and its one-pixel-short runs."""
+    lines = ["| split | class | method | n | R° spread median | R° spread worst |", "|---|---|---|---|---|---|"]
+    for split, rows in rows_by_split.items():
+        bases = [m for m in dict.fromkeys(r["method"] for r in rows) if m not in BASELINES and "[mask -1 px" not in m]
+        for name in objects:
+            for base in bases:
+                spreads = []
+                for sequence in dict.fromkeys(r["sequence"] for r in rows if r["object"] == name):
+                    errors = [r["R_err_deg"] for r in rows if r["sequence"] == sequence
+                              and (r["method"] == base or r["method"].startswith(f"{base} [mask -1 px"))]
+                    if len(errors) > 1:
+                        spreads.append(max(errors) - min(errors))
+                if spreads:
+                    lines.append(f"| {split} | {name} | {base} | {len(spreads)} | {np.median(spreads):.2f} | "
+                                 f"{max(spreads):.2f} |")
+    return "\n".join(lines)
+
+
+def one_pixel_short(mask: np.ndarray, k: int) -> np.ndarray:
+    """``mask`` without its ``k``-th pixel (1-based, row-major order): the smallest change to frame 0's mask
+    (the object frame's origin moves by far less than a millimetre)."""
+    out = mask.copy()
+    ys, xs = np.nonzero(out)
+    out[ys[k - 1], xs[k - 1]] = False
+    return out
 
 
 def mask_ious(seq: Sequence, masks: list[np.ndarray]) -> list[float]:
@@ -409,6 +447,10 @@ def main(args) -> int:
     if len(rows_by_split) > 1:
         parts.append("Development vs held-out, median rotation error\n\n"
                      + gap_table(rows_by_split, objects, noises, occluders))
+    if getattr(args, "perturb", 0):
+        parts.append("One pixel less in frame 0's mask: per class, the spread (max − min) of each sequence's "
+                     "rotation error over the unperturbed run and its perturbations\n\n"
+                     + perturbation_table(rows_by_split, objects))
     gtr_rows = [r for rows in rows_by_split.values() for r in rows if r["method"] not in BASELINES]
     if gtr_rows:
         parts.append("Tracking speed (frames/s, median over the sequences): " + ", ".join(

@@ -61,7 +61,7 @@ def test_heldout_protocol_tables_baselines_and_resume(tmp_path):
     out = tmp_path / "heldout"
     command = [GTR, "bench", "--split", "heldout", "--out", str(out), "--objects", "drill", "--noise", "none",
                "--frames", "12", "--turn-deg", "40", "--tilt-deg", "10", "--width", "240", "--height", "180",
-               "--max-seeds", "1", "--masks", "per_frame,first"]
+               "--max-seeds", "1", "--masks", "per_frame,first", "--perturb", "1"]
     proc = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     table = (out / "heldout.md").read_text()
@@ -74,6 +74,12 @@ def test_heldout_protocol_tables_baselines_and_resume(tmp_path):
     first = next(r for r in rows if r["method"] == "gtr [first mask]")  # frame 0's mask only, the rest propagated
     assert len(first["mask_IoU"]) == 11 and np.nanmedian(first["mask_IoU"]) > 0.9 and first["R_err_deg"] < 2.0
     assert "mask_IoU" not in gtr_row
+    # --perturb 1: each gtr method once more with frame 0's mask one pixel short, and the spread table
+    short = next(r for r in rows if r["method"] == "gtr [mask -1 px #1]")
+    assert abs(short["R_err_deg"] - gtr_row["R_err_deg"]) < 1.0  # a textured drill: the pixel changes little
+    assert any(r["method"] == "gtr [first mask] [mask -1 px #1]" for r in rows)
+    spread = abs(short["R_err_deg"] - gtr_row["R_err_deg"])
+    assert "One pixel less in frame 0's mask" in table and f"| heldout | drill | gtr | 1 | {spread:.2f} |" in table
     info = json.loads(next((out / "data").iterdir()).joinpath("synth.json").read_text())
     assert info["spec"]["variety"] == "random" and info["scene"]["table"]
     again = subprocess.run(command, capture_output=True, text=True, timeout=600, cwd=tmp_path)
@@ -94,3 +100,12 @@ def test_heldout_cases_run_as_ray_tasks_give_the_same_rows(tmp_path):
                                                                                       "box_none_none_s2001"]
     for key in ("R_err_deg", "T_err_mm", "CD_mm"):
         assert [r[key] for r in rows["2"]] == pytest.approx([r[key] for r in rows["1"]], abs=1e-9)
+
+
+def test_one_pixel_short_removes_exactly_the_kth_pixel():
+    from workflows.heldout import one_pixel_short
+
+    mask = np.zeros((5, 6), bool)
+    mask[1:4, 2:5] = True
+    short = one_pixel_short(mask, 2)
+    assert np.count_nonzero(mask ^ short) == 1 and not short[1, 3] and mask[1, 3]
