@@ -50,6 +50,7 @@ BASELINES = (ODOMETRY, ICP)
 BASELINE_TSDF_STRIDE = 4
 FIRST_MASK = "[first mask]"  # method label suffix of the first-mask-only runs
 PERTURBED = "[mask -1 px #{}]"  # method label suffix of the runs with frame 0's mask one pixel short (--perturb)
+PERTURBED_MARK = PERTURBED.split("#")[0]  # "[mask -1 px ": what every such label holds
 
 
 @dataclass(frozen=True)
@@ -238,13 +239,13 @@ def perturbation_table(rows_by_split: dict[str, list[dict]], objects: list[str])
     min, degrees) of the rotation error over the method's run and its one-pixel-short runs."""
     lines = ["| split | class | method | n | R° spread median | R° spread worst |", "|---|---|---|---|---|---|"]
     for split, rows in rows_by_split.items():
-        bases = [m for m in dict.fromkeys(r["method"] for r in rows) if m not in BASELINES and "[mask -1 px" not in m]
+        bases = [m for m in dict.fromkeys(r["method"] for r in rows) if m not in BASELINES and PERTURBED_MARK not in m]
         for name in objects:
             for base in bases:
                 spreads = []
                 for sequence in dict.fromkeys(r["sequence"] for r in rows if r["object"] == name):
                     errors = [r["R_err_deg"] for r in rows if r["sequence"] == sequence
-                              and (r["method"] == base or r["method"].startswith(f"{base} [mask -1 px"))]
+                              and (r["method"] == base or r["method"].startswith(f"{base} {PERTURBED_MARK}"))]
                     if len(errors) > 1:
                         spreads.append(max(errors) - min(errors))
                 if spreads:
