@@ -1,5 +1,6 @@
 """Offline reconstruction as resumable Ray tasks (README "Offline reconstruction"): fit 3DGS on all keyframes ->
-render RGB-D from the icosphere views -> TSDF fusion -> mesh.ply; or the direct keyframe TSDF.
+render RGB-D from the icosphere views -> TSDF fusion -> mesh.ply; or the direct keyframe TSDF; then the
+mesh UV-atlased and textured from the keyframes -> textured_mesh.obj/.mtl/.png.
 
 Each task reads its inputs from, and writes its outputs to, the store / run folder, and the driver marks
 a stage done in the store only after its output exists; running again skips finished stages, and Ray
@@ -13,7 +14,10 @@ import logging
 import time
 from pathlib import Path
 
+import cv2
+
 from gtr.recon.gaussian_mesh import GaussianReconConfig, fit_keyframe_gaussians, gaussian_mesh_inputs
+from gtr.recon.texture import TextureConfig, bake_texture, write_textured_obj
 from gtr.recon.tsdf import TsdfConfig, fuse_tsdf
 from gtr.splat.ply import read_gaussians_ply, write_gaussians_ply
 from gtr.errors import GtrError, Problem
@@ -22,6 +26,7 @@ from workflows.runtime import offline_options, remote_options, run_stage
 
 log = logging.getLogger("gtr")
 METHODS = ("keyframe_tsdf", "gs_tsdf")
+TEXTURED_MESH = "textured_mesh.obj"   # + .mtl and .png beside it (recon.texture)
 
 
 def _peak_rss_mb() -> int:
@@ -76,14 +81,29 @@ def fuse_keyframes(store_path: str, mesh_path: str, tsdf: dict) -> dict:
     return {"vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))}
 
 
+def texture_mesh(store_path: str, mesh_path: str, obj_path: str, texture: dict) -> dict:
+    """UV-atlas ``mesh.ply`` and bake its texture from the keyframes -> ``textured_mesh.obj/.mtl/.png``."""
+    import trimesh
+
+    store = RunStore.open(store_path, mode="r")
+    textured = bake_texture(trimesh.load(mesh_path, force="mesh"), _keyframes(store), store.K,
+                            TextureConfig(**texture))
+    write_textured_obj(Path(obj_path), textured)
+    return {"texture_px": int(textured.texture.shape[0]), "seen": round(textured.seen, 4),
+            "faces": int(len(textured.faces))}
+
+
 def reconstruct(store_path: Path, out_dir: Path, recon: dict, ray_cfg, progress: bool) -> dict[str, float]:
     """Run the configured route's stages that are not done yet; returns seconds per stage run."""
     method = recon.get("method", "keyframe_tsdf")
     if method not in METHODS:
         raise ValueError(f"recon.method must be one of {METHODS}. Got {method!r}")
-    tsdf = {k: v for k, v in recon.items() if k not in ("method", "gaussians")}
+    tsdf = {k: v for k, v in recon.items() if k not in ("method", "gaussians", "texture")}
+    texture = dict(recon.get("texture") or {})
+    recon = {k: v for k, v in recon.items() if k != "texture"}  # texture settings re-bake the texture only
     light, heavy = remote_options(ray_cfg), offline_options(ray_cfg)
     mesh_path, ply_path = out_dir / "mesh.ply", out_dir / "gaussians.ply"
+    obj_path = out_dir / TEXTURED_MESH
     if method == "keyframe_tsdf":
         stages = [("recon", mesh_path, fuse_keyframes, (str(store_path), str(mesh_path), tsdf), light)]
     else:
@@ -91,13 +111,22 @@ def reconstruct(store_path: Path, out_dir: Path, recon: dict, ray_cfg, progress:
         stages = [("gs_fit", ply_path, fit_gaussians, (str(store_path), str(ply_path), gs, progress), heavy),
                   ("gs_views", None, render_views, (str(store_path), str(ply_path), gs, progress), heavy),
                   ("recon", mesh_path, fuse_views, (str(store_path), str(mesh_path), tsdf), light)]
+    if int(texture.get("size_px", 0)) > 0:
+        stages.append(("texture", obj_path, texture_mesh,
+                       (str(store_path), str(mesh_path), str(obj_path), texture), light))
     store = RunStore.open(store_path)
     before = store.fingerprint("recon")
     if before is not None and before != recon:
         log.warning("reconstruction settings changed since the last run (%s): reconstructing again",
                     ", ".join(changed_keys(before, recon)))
-        store.forget_stages([name for name, *_ in stages] + ["gs_fit", "gs_views"])
+        store.forget_stages([name for name, *_ in stages] + ["gs_fit", "gs_views", "texture"])
     store.set_fingerprint("recon", recon)
+    before = store.fingerprint("texture")
+    if before is not None and before != texture:
+        log.warning("texture settings changed since the last run (%s): baking the texture again",
+                    ", ".join(changed_keys(before, texture)))
+        store.forget_stages(["texture"])
+    store.set_fingerprint("texture", texture)
     seconds: dict[str, float] = {}
     for k, (name, output, task, args, options) in enumerate(stages):
         store = RunStore.open(store_path)
@@ -142,6 +171,12 @@ def stage_output_problem(name: str, store: RunStore, output: Path | None) -> str
 
             if len(trimesh.load(output, force="mesh").faces) == 0:
                 return f"{output} has no faces"
+        elif name == "texture":
+            for companion in (output.with_suffix(".mtl"), output.with_suffix(".png")):
+                if not companion.is_file():
+                    return f"{companion} is missing"
+            if cv2.imread(str(output.with_suffix(".png"))) is None:
+                return f"{output.with_suffix('.png')} cannot be read"
     except GtrError as exc:  # the store names the array and what is wrong with it
         return str(exc)
     except Exception as exc:  # a truncated file or chunk: any decoder error means "do it again"

@@ -50,6 +50,9 @@ def test_demo_run_tracks_through_ray_and_resumes(tmp_path):
     timings = json.loads((out / "timings.json").read_text())
     assert {"input_s", "validate_s", "ingest_s", "track_s", "recon_s", "total_s"} <= set(timings["stages_s"])
     assert (out / "report.png").is_file() and (out / "trajectory.png").is_file()
+    textured = trimesh.load(out / "textured_mesh.obj", force="mesh")  # + .mtl + .png, baked from the keyframes
+    assert isinstance(textured.visual, trimesh.visual.TextureVisuals) and len(textured.faces) > 0
+    assert textured.visual.material.image.size == (1024, 1024) and "texture_s" in timings["stages_s"]
     assert {"features", "match", "solve", "total"} <= set(timings["tracker_median_ms"])
     table = (out / "frames.csv").read_text().splitlines()
     header = table[0].split(",")
