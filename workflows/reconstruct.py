@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 from gtr.recon.gaussian_mesh import GaussianReconConfig, fit_keyframe_gaussians, gaussian_mesh_inputs
 from gtr.recon.texture import TextureConfig, bake_texture, write_textured_obj
@@ -89,8 +90,11 @@ def texture_mesh(store_path: str, mesh_path: str, obj_path: str, texture: dict) 
     textured = bake_texture(trimesh.load(mesh_path, force="mesh"), _keyframes(store), store.K,
                             TextureConfig(**texture))
     write_textured_obj(Path(obj_path), textured)
+    light = textured.light
+    fitted = "none" if light is None or light.ambient >= 1.0 else \
+        f"towards {np.round(light.towards_light, 3).tolist()} ambient {light.ambient:.3f}"
     return {"texture_px": int(textured.texture.shape[0]), "seen": round(textured.seen, 4),
-            "faces": int(len(textured.faces))}
+            "faces": int(len(textured.faces)), "light": fitted}
 
 
 def reconstruct(store_path: Path, out_dir: Path, recon: dict, ray_cfg, progress: bool) -> dict[str, float]:
@@ -199,8 +203,6 @@ def file_digest(path: Path) -> str:
 def _mask_frames(store: RunStore, count: int = 6) -> list[int]:
     """Frames for the report's mask row: the ``count`` with the most occluder pixels when an occluder
     was seen (in frame order), else ``count`` evenly spaced ones."""
-    import numpy as np
-
     n = store.n_frames
     results = store.group["results"]
     if "occluder" in results:
@@ -216,7 +218,6 @@ def write_report(store_path: str, out_dir: str, gt_poses: list | None) -> dict:
     The 3DGS row shows ``gaussians.ply`` when the 3DGS route ran, else the keyframes' initial Gaussians
     (labelled "3DGS init": no fitting was done on the keyframe-TSDF route).
     """
-    import numpy as np
     import trimesh
 
     from gtr.metrics.pose import align_first_frame
