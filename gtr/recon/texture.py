@@ -4,8 +4,11 @@ The mesh (object frame, metres) gets a UV atlas (open3d's UVAtlas, Iso-charts); 
 and normal are baked from the vertices (open3d ``bake_vertex_attr_textures``); each keyframe (RGB, depth,
 mask, ``ob_in_cam``) colours the texels it sees — inside its mask, at a depth within ``depth_tol_m`` of
 the measured one, facing it by at least ``min_cosine`` — blended with weight cosine ** ``cosine_power``
-so that the most frontal views dominate. Texels no keyframe saw keep the mesh's vertex colour.
-UV convention: OBJ's (v up): texture row 0 is v = 1.
+so that the most frontal views dominate. A turning object in front of a static camera is shaded
+differently in every keyframe (the lights are fixed in the camera frame), so with ``delight`` a
+directional light + ambient share is fitted to how each texel's brightness changes across keyframes and
+the texture is the albedo under it (:func:`estimate_light`). Texels no keyframe saw keep the mesh's
+vertex colour. UV convention: OBJ's (v up): texture row 0 is v = 1.
 """
 
 from __future__ import annotations
@@ -35,6 +38,20 @@ class TextureConfig:
 
 
 @dataclass
+class Light:
+    """A directional light fixed in the camera frame (a static camera under fixed room lights):
+    shading = ambient + (1 - ambient) * max(0, n · towards_light), n the camera-frame surface normal."""
+    towards_light: np.ndarray   # (3,) camera-frame unit vector
+    ambient: float
+
+    def shading(self, normals_cam: np.ndarray) -> np.ndarray:
+        return self.ambient + (1.0 - self.ambient) * np.maximum(normals_cam @ self.towards_light, 0.0)
+
+
+UNLIT = Light(np.array([0.0, 0.0, -1.0]), 1.0)  # shading 1 everywhere: the texture is what the camera saw
+
+
+@dataclass
 class TexturedMesh:
     """Vertices (N,3) metres, object frame; faces (F,3); per-corner UVs (F,3,2) in [0,1], v up; texture
     (S,S,3) uint8 RGB (row 0 = v 1); ``seen`` = share of the atlas's texels some keyframe coloured."""
@@ -43,7 +60,7 @@ class TexturedMesh:
     uvs: np.ndarray
     texture: np.ndarray
     seen: float
-    light: "Light | None" = None
+    light: Light | None = None     # the light the albedo is under (UNLIT: the texture is what was seen)
 
 
 def _atlas(mesh: trimesh.Trimesh, config: TextureConfig) -> tuple[np.ndarray, dict[str, np.ndarray]]:
@@ -66,20 +83,6 @@ def _atlas(mesh: trimesh.Trimesh, config: TextureConfig) -> tuple[np.ndarray, di
 
 
 @dataclass
-class Light:
-    """A directional light fixed in the camera frame (a static camera under fixed room lights):
-    shading = ambient + (1 - ambient) * max(0, n · towards_light), n the camera-frame surface normal."""
-    towards_light: np.ndarray   # (3,) camera-frame unit vector
-    ambient: float
-
-    def shading(self, normals_cam: np.ndarray) -> np.ndarray:
-        return self.ambient + (1.0 - self.ambient) * np.maximum(normals_cam @ self.towards_light, 0.0)
-
-
-UNLIT = Light(np.array([0.0, 0.0, -1.0]), 1.0)  # shading 1 everywhere: the texture is what the camera saw
-
-
-@dataclass
 class _View:
     """What one keyframe saw: texel indices, their colour (0..255), blend weight; its object->camera R."""
     texels: np.ndarray
@@ -89,24 +92,26 @@ class _View:
 
 
 def _observe(points: np.ndarray, normals: np.ndarray, frame: Frame, K: np.ndarray, config: TextureConfig) -> _View:
-    """The texels ``frame`` sees (in its mask, depth within ``depth_tol_m``, facing it by ``min_cosine``)."""
+    """The texels ``frame`` sees (facing it by ``min_cosine``, in its mask, depth within ``depth_tol_m``)."""
     rgb, depth, mask, ob_in_cam = frame
     h, w = depth.shape
-    cam = points @ ob_in_cam[:3, :3].T + ob_in_cam[:3, 3]
-    z = cam[:, 2]
-    front = z > 1e-6
-    u = np.where(front, K[0, 0] * cam[:, 0] / np.maximum(z, 1e-6) + K[0, 2], -1.0)
-    v = np.where(front, K[1, 1] * cam[:, 1] / np.maximum(z, 1e-6) + K[1, 2], -1.0)
-    col, row = np.round(u).astype(int), np.round(v).astype(int)
-    idx = np.flatnonzero(front & (col >= 0) & (col < w) & (row >= 0) & (row < h))
-    measured = depth[row[idx], col[idx]]
-    idx = idx[(mask[row[idx], col[idx]] > 0) & (measured > 0) & (np.abs(measured - z[idx]) < config.depth_tol_m)]
-    view = -cam[idx] / np.linalg.norm(cam[idx], axis=1, keepdims=True)
-    cosine = np.einsum("ij,ij->i", normals[idx] @ ob_in_cam[:3, :3].T, view)
-    keep = cosine >= config.min_cosine
-    idx, cosine = idx[keep], cosine[keep]
-    colour = sample_bilinear(rgb, u[idx], v[idx]) if len(idx) else np.zeros((0, 3), np.float32)
-    return _View(idx, colour, (cosine ** config.cosine_power).astype(np.float32), ob_in_cam[:3, :3].copy())
+    rotation = ob_in_cam[:3, :3].astype(np.float32)
+    cam = points @ rotation.T + ob_in_cam[:3, 3].astype(np.float32)
+    distance = np.linalg.norm(cam, axis=1)
+    cosine = -np.einsum("ij,ij->i", normals @ rotation.T, cam) / np.maximum(distance, 1e-9)
+    idx = np.flatnonzero((cosine >= config.min_cosine) & (cam[:, 2] > 1e-6))  # facing it: about half
+    z = cam[idx, 2]
+    u = K[0, 0] * cam[idx, 0] / z + K[0, 2]
+    v = K[1, 1] * cam[idx, 1] / z + K[1, 2]
+    col, row = np.round(u).astype(np.int32), np.round(v).astype(np.int32)
+    inside = (col >= 0) & (col < w) & (row >= 0) & (row < h)
+    idx, z, u, v, col, row = idx[inside], z[inside], u[inside], v[inside], col[inside], row[inside]
+    measured = depth[row, col]
+    keep = (mask[row, col] > 0) & (measured > 0) & (np.abs(measured - z) < config.depth_tol_m)
+    idx, u, v = idx[keep], u[keep], v[keep]
+    colour = sample_bilinear(rgb, u, v) if len(idx) else np.zeros((0, 3), np.float32)
+    weight = (cosine[idx] ** config.cosine_power).astype(np.float32)
+    return _View(idx, colour, weight, ob_in_cam[:3, :3].copy())
 
 
 def _albedo(views: list[_View], normals: np.ndarray, light: Light, count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -189,8 +194,8 @@ def bake_texture(mesh: trimesh.Trimesh, frames: list[Frame], K: np.ndarray,
         raise ValueError("cannot texture an empty mesh")
     uvs, maps = _atlas(mesh, config)
     inside = maps["inside"][..., 0] > 0.5
-    points = maps["xyz"][inside].astype(np.float64)
-    normals = maps["normal"][inside].astype(np.float64)
+    points = maps["xyz"][inside].astype(np.float32)
+    normals = maps["normal"][inside].astype(np.float32)
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
     views = [_observe(points, normals, frame, K, config) for frame in frames]
     light = (estimate_light(views, normals, config.light_samples, config.light_min_views)
