@@ -84,6 +84,9 @@ def generate(args: argparse.Namespace) -> list[Path]:
     return sequences
 
 
+FIXED = ("progress=false", "recon.texture.size_px=0")  # every bench run: no bars, no textured mesh (not scored)
+
+
 def run_multirun(args: argparse.Namespace, sequences: list[Path]) -> Path:
     """Every (sequence x config) run into OUT/runs/k: one Hydra multirun in one process, or — with
     ``--jobs N`` or ``--address`` — ``gtr batch`` (Ray jobs of 1 CPU each; failed jobs are left out)."""
@@ -92,11 +95,11 @@ def run_multirun(args: argparse.Namespace, sequences: list[Path]) -> Path:
     if args.jobs > 1 or args.address:
         where = ["--address", args.address] if args.address else ["--num-cpus", str(args.jobs)]
         command = [sys.executable, "-m", "workflows.cli", "batch", "--out", str(sweep_dir), *where, inputs,
-                   *args.sweep, "progress=false"]
+                   *args.sweep, *FIXED]
         print("running:", " ".join(command), flush=True)
         subprocess.run(command, check=False)  # its summary names any failed job; the table shows the others
         return sweep_dir
-    command = [sys.executable, "-m", "workflows.cli", "-m", inputs, *args.sweep, "progress=false",
+    command = [sys.executable, "-m", "workflows.cli", "-m", inputs, *args.sweep, *FIXED,
                f"hydra.sweep.dir={sweep_dir}"]
     print("running:", " ".join(command), flush=True)
     subprocess.run(command, check=True)
@@ -123,7 +126,7 @@ def collect(sweep_dir: Path) -> list[dict]:
             continue
         overrides = yaml.safe_load((job / ".hydra" / "overrides.yaml").read_text())
         sequence = Path(next(o.split("=", 1)[1] for o in overrides if o.startswith("input=")))
-        config = " ".join(o for o in overrides if not o.startswith(("input=", "progress=")))
+        config = " ".join(o for o in overrides if not o.startswith(("input=", *FIXED)))
         metrics = json.loads(metrics_path.read_text())
         timings = json.loads((job / "timings.json").read_text())
         rows.append({"config": config or "tracker=auto refine=icp (defaults)", "sequence": sequence.name, **{

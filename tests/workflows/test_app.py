@@ -18,9 +18,9 @@ from storage.store import RunStore
 from workflows.ingest import ingest_sequence
 
 GTR = str(Path(sys.executable).with_name("gtr"))
-TINY = ["synth.frames=5", "synth.width=160", "synth.height=120", "progress=false"]
+TINY = ["synth.frames=5", "synth.width=160", "synth.height=120", "progress=false", "recon.texture.size_px=256"]
 SHORT = ["synth.frames=16", "synth.width=320", "synth.height=240", "synth.turn_deg=60", "synth.tilt_deg=20",
-         "progress=false"]
+         "progress=false", "recon.texture.size_px=256"]
 
 
 def run_gtr(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -52,7 +52,7 @@ def test_demo_run_tracks_through_ray_and_resumes(tmp_path):
     assert (out / "report.png").is_file() and (out / "trajectory.png").is_file()
     textured = trimesh.load(out / "textured_mesh.obj", force="mesh")  # + .mtl + .png, baked from the keyframes
     assert isinstance(textured.visual, trimesh.visual.TextureVisuals) and len(textured.faces) > 0
-    assert textured.visual.material.image.size == (1024, 1024) and "texture_s" in timings["stages_s"]
+    assert textured.visual.material.image.size == (256, 256) and "texture_s" in timings["stages_s"]
     assert {"features", "match", "solve", "total"} <= set(timings["tracker_median_ms"])
     table = (out / "frames.csv").read_text().splitlines()
     header = table[0].split(",")

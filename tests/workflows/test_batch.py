@@ -17,7 +17,7 @@ from gtr.synth.trajectory import TurntableTrajectory
 from workflows.batch import cap_threads, expand_sweep, plan_jobs
 
 GTR = str(Path(sys.executable).with_name("gtr"))
-TINY = ["recon=keyframe_tsdf", "progress=false"]
+TINY = ["recon=keyframe_tsdf", "progress=false", "recon.texture.size_px=256"]
 
 
 def test_a_comma_value_is_a_sweep_axis_and_a_list_is_one_value():

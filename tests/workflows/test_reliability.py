@@ -21,7 +21,7 @@ from workflows.runlock import LOCK_NAME, RunLock
 
 GTR = str(Path(sys.executable).with_name("gtr"))
 SHORT = ["synth.frames=16", "synth.width=320", "synth.height=240", "synth.turn_deg=60", "synth.tilt_deg=20",
-         "progress=false", "recon=keyframe_tsdf"]
+         "progress=false", "recon=keyframe_tsdf", "recon.texture.size_px=256"]
 
 
 def poses(out: Path) -> np.ndarray:
