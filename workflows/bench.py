@@ -126,7 +126,7 @@ def collect(sweep_dir: Path) -> list[dict]:
             continue
         overrides = yaml.safe_load((job / ".hydra" / "overrides.yaml").read_text())
         sequence = Path(next(o.split("=", 1)[1] for o in overrides if o.startswith("input=")))
-        config = " ".join(o for o in overrides if not o.startswith(("input=", *FIXED)))
+        config = " ".join(o for o in overrides if not o.startswith(("input=", *(f.split("=")[0] + "=" for f in FIXED))))
         metrics = json.loads(metrics_path.read_text())
         timings = json.loads((job / "timings.json").read_text())
         rows.append({"config": config or "tracker=auto refine=icp (defaults)", "sequence": sequence.name, **{
