@@ -30,7 +30,7 @@ import trimesh
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from gtr.io.sequence import open_sequence  # noqa: E402
-from gtr.recon.texture import (TextureConfig, TexturedMesh, bake_texture, masked_psnr,  # noqa: E402
+from gtr.recon.texture import (UNLIT, TextureConfig, TexturedMesh, bake_texture, masked_psnr,  # noqa: E402
                                render_textured)
 from gtr.recon.tsdf import TsdfConfig, fuse_tsdf  # noqa: E402
 from gtr.synth.generate import SynthSpec, generate_sequence  # noqa: E402
@@ -46,7 +46,7 @@ def psnrs(textured: TexturedMesh, frames: list, K: np.ndarray, lit: bool) -> np.
 
 
 def light_error(textured: TexturedMesh, scene: dict) -> str:
-    if textured.light is None or textured.light.ambient >= 1.0:
+    if textured.light is None or textured.light is UNLIT:
         return "none fitted"
     truth = np.asarray(scene["towards_light"], float)
     truth /= np.linalg.norm(truth)

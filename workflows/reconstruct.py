@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from gtr.recon.gaussian_mesh import GaussianReconConfig, fit_keyframe_gaussians, gaussian_mesh_inputs
-from gtr.recon.texture import TextureConfig, bake_texture, write_textured_obj
+from gtr.recon.texture import UNLIT, TextureConfig, bake_texture, write_textured_obj
 from gtr.recon.tsdf import TsdfConfig, fuse_tsdf
 from gtr.splat.ply import read_gaussians_ply, write_gaussians_ply
 from gtr.errors import GtrError, Problem
@@ -91,7 +91,7 @@ def texture_mesh(store_path: str, mesh_path: str, obj_path: str, texture: dict) 
                             TextureConfig(**texture))
     write_textured_obj(Path(obj_path), textured)
     light = textured.light
-    fitted = "none" if light is None or light.ambient >= 1.0 else \
+    fitted = "none" if light is None or light is UNLIT else \
         f"towards {np.round(light.towards_light, 3).tolist()} ambient {light.ambient:.3f}"
     return {"texture_px": int(textured.texture.shape[0]), "seen": round(textured.seen, 4),
             "faces": int(len(textured.faces)), "light": fitted}
