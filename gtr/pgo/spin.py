@@ -12,9 +12,8 @@ comes back is tied to the keyframes that saw it a turn earlier. A robust 1-D lea
 corrections δ (graduated Cauchy kernel; a constant-rate prior where a keyframe is a pure spin from the
 previous one, a constant-correction prior elsewhere; δ = 0 at the first keyframe, which defines the
 object frame) gives every keyframe's correction T ← T · S(δ), S the rotation by δ about the axis
-(object frame). Frames between keyframes then keep their pose relative to their keyframe.
-
-Units: degrees for angles, metres for lengths; poses are object-in-camera 4x4 (OpenCV camera).
+(object frame). Frames between keyframes keep their pose relative to their keyframe. Degrees, metres;
+poses are object-in-camera 4x4 (OpenCV camera). The axis itself: ``spin_axis``.
 """
 
 from __future__ import annotations
@@ -25,10 +24,11 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from gtr.geometry import invert_pose, make_pose, project, rotation_about, transform_points
-from gtr.tracking.direct import GeometricTarget, blind_rotation_axis, photometric_image
+from gtr.geometry import invert_pose, project, transform_points
+from gtr.tracking.direct import GeometricTarget, blind_rotation_axis
 from gtr.tracking.geometry3d import ObjectModel, frame_cloud
-from gtr.tracking.print_image import mask_box, print_image, static_background
+from gtr.tracking.print_image import mask_box, static_background
+from gtr.pgo.spin_axis import axis_fit, perpendicular_basis, refine_axis, spin_about, wrap_deg
 
 
 @dataclass(frozen=True)
@@ -127,68 +127,10 @@ def symmetry_axis(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig
     side = np.abs(model.normals @ axis[0]) < 0.5   # the mantle: a cap's radius varies at one height
     if side.sum() < 100:
         return None
-    axis = _refine_axis(model.points[side], axis, config.bin_m)
-    if config.min_axis_fit > 0 and _axis_fit(model.points[side], axis, config.bin_m) < config.min_axis_fit:
+    axis = refine_axis(model.points[side], axis, config.bin_m)
+    if config.min_axis_fit > 0 and axis_fit(model.points[side], axis, config.bin_m) < config.min_axis_fit:
         return None  # not a surface of revolution (a nozzle, a hood, a handle): the strips would be skewed
     return axis
-
-
-def _axis_fit(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: float, tol_m: float = 0.0015
-              ) -> float:
-    """Share of ``points`` within ``tol_m`` of the per-height median radius about ``axis``."""
-    return float(np.mean(np.abs(_radius_residual(points, axis, bin_m)) < tol_m))
-
-
-def _radius_residual(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: float) -> np.ndarray:
-    """Each point's radius about ``axis`` minus the median radius of its height bin (metres)."""
-    d, c = axis
-    rel = points - c
-    h = rel @ d
-    r = np.linalg.norm(rel - h[:, None] * d, axis=1)
-    bins = np.floor((h - h.min()) / bin_m).astype(int)
-    order = np.lexsort((r, bins))   # per-bin median radius: a nozzle or a handle does not pull it
-    starts = np.searchsorted(bins[order], np.arange(bins.max() + 1))
-    ends = np.searchsorted(bins[order], np.arange(bins.max() + 1), side="right")
-    median = r[order][np.clip((starts + ends - 1) // 2, 0, len(r) - 1)]
-    return r - median[bins]
-
-
-def _perpendicular_basis(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Two unit vectors e1, e2 with (e1, e2, direction) right-handed and orthonormal."""
-    e1 = np.cross(direction, [1.0, 0.0, 0.0] if abs(direction[0]) < 0.9 else [0.0, 1.0, 0.0])
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(direction, e1)
-
-
-def _refine_axis(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: float, tilt: bool = True
-                 ) -> tuple[np.ndarray, np.ndarray]:
-    """The axis that makes the model's radius a function of the height alone: robust least squares over
-    the axis tilt (2) and offset (2), the radius profile re-fitted per height bin at every step. The
-    normals' axis is ~1 mm off; a 1 mm offset skews the unwrapped angle by ~2° on a 3 cm radius."""
-    from scipy.optimize import least_squares
-
-    direction, point = axis
-    e1, e2 = _perpendicular_basis(direction)
-
-    def axis_of(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if not tilt:
-            return direction, point + x[0] * e1 + x[1] * e2
-        d = direction + x[0] * e1 + x[1] * e2
-        return d / np.linalg.norm(d), point + x[2] * e1 + x[3] * e2
-
-    def residual(x: np.ndarray) -> np.ndarray:
-        return _radius_residual(points, axis_of(x), bin_m)
-
-    scale = [0.01, 0.01, 0.001, 0.001] if tilt else [0.001, 0.001]
-    fit = least_squares(residual, np.zeros(len(scale)), loss="cauchy", f_scale=bin_m / 2, x_scale=scale)
-    return axis_of(fit.x)
-
-
-def spin_about(axis_obj: tuple[np.ndarray, np.ndarray], angle_deg: float) -> np.ndarray:
-    """The 4x4 rotation by ``angle_deg`` about the object-frame axis (direction, point)."""
-    direction, point = axis_obj
-    rot = rotation_about(direction, np.radians(angle_deg))
-    return make_pose(rot, point - rot @ point)
 
 
 def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig = SpinGraphConfig()
@@ -231,13 +173,13 @@ def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig 
         return SpinGraphResult({}, {}, axis, len(measured), 0, declined="no near pair of strips matched")
     delta = _solve(len(views), near, pure, frames, config, turned=turned)
     far = [p for p in pairs if p[1] - p[0] > config.near_keyframes and
-           abs(_wrap(delta[p[1]] - delta[p[0]] - p[2])) <= max(config.far_gate_deg,
+           abs(wrap_deg(delta[p[1]] - delta[p[0]] - p[2])) <= max(config.far_gate_deg,
                                                                config.far_gate_per_keyframe * (p[1] - p[0]))]
     if far:
         delta = _solve(len(views), near + far, pure, frames, config, start=delta, turned=turned)
     everything = pairs
     pairs = near + far
-    agree = float(np.mean([abs(_wrap(delta[j] - delta[i] - d)) <= 3.0 for i, j, d, _ in everything]))
+    agree = float(np.mean([abs(wrap_deg(delta[j] - delta[i] - d)) <= 3.0 for i, j, d, _ in everything]))
     spanned = np.zeros(len(views) - 1, bool)   # keyframe intervals inside a near pair
     for i, j, _, _ in near:
         spanned[i:j] = True
@@ -285,7 +227,7 @@ def _turning(pose_a: np.ndarray, pose_b: np.ndarray, axis_obj: tuple[np.ndarray,
 def _strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
             config: SpinGraphConfig) -> list[_Strip | None]:
     direction, point = axis_obj
-    e1, e2 = _perpendicular_basis(direction)
+    e1, e2 = perpendicular_basis(direction)
     heights = []
     for view in views:  # the height range of the object along the axis
         cam = _masked_points(view, K, 0)[0]
@@ -309,7 +251,7 @@ def _strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np
             continue
         obj = transform_points(invert_pose(view.ob_in_cam), cam)
         if config.recentre:  # the pose's translation error moves the axis off the view's own surface
-            point_k = _refine_axis(obj[::7], (direction, point), config.bin_m, tilt=False)[1]
+            point_k = refine_axis(obj[::7], (direction, point), config.bin_m, tilt=False)[1]
         else:
             point_k = point
         rel = obj - point_k
@@ -354,7 +296,6 @@ def _remove_static_template(strips: list[_Strip | None], measured: list[int], vi
     fixed to the camera (residual shading, highlights, a busy print's median) sits at a fixed camera
     angle, so the per-bin median of the strips turned back by the keyframes' estimated spin is that
     residue, while the print, spread over the turn, averages out."""
-    n_t = strips[measured[0]].values.shape[1]
     turned = [0.0]
     for a, b in zip(measured[:-1], measured[1:]):
         turned.append(turned[-1] + _relative_spin(views[a].ob_in_cam, views[b].ob_in_cam, axis_obj[0])[0])
@@ -435,7 +376,7 @@ def _pair_measurements(strips: list[_Strip | None], measured: list[int], static:
             if config.static_exclusion_deg > 0:
                 if abs(static[(i, j)]) < 2 * config.static_exclusion_deg:
                     continue
-                ncc[np.abs(_wrap(shifts_deg - static[(i, j)])) <= config.static_exclusion_deg] = -1.0
+                ncc[np.abs(wrap_deg(shifts_deg - static[(i, j)])) <= config.static_exclusion_deg] = -1.0
             best = int(np.argmax(ncc))
             peak = float(ncc[best])
             if peak < config.min_ncc:
@@ -451,15 +392,11 @@ def _pair_measurements(strips: list[_Strip | None], measured: list[int], static:
             curvature = left - 2 * peak + right
             if curvature < 0 and left > -1 and right > -1:
                 offset = 0.5 * (left - right) / curvature
-            out.append((i, j, float(_wrap(shifts_deg[best] + offset * config.bin_deg)), peak))
+            out.append((i, j, float(wrap_deg(shifts_deg[best] + offset * config.bin_deg)), peak))
     return out
 
 
 # ------------------------------------------------------------------------------------------ solve
-def _wrap(angle_deg: np.ndarray | float) -> np.ndarray | float:
-    return (np.asarray(angle_deg) + 180.0) % 360.0 - 180.0
-
-
 def _solve(n: int, pairs: list[tuple[int, int, float, float]], pure: list[bool], frames: list[int],
            config: SpinGraphConfig, start: np.ndarray | None = None, turned: np.ndarray | None = None
            ) -> np.ndarray:
@@ -494,7 +431,7 @@ def _solve(n: int, pairs: list[tuple[int, int, float, float]], pure: list[bool],
     delta = np.zeros(n) if start is None else start.copy()
     for scale in config.kernel_deg if start is None else config.kernel_deg[-2:]:
         for _ in range(5):
-            residual = _wrap(delta[j_idx] - delta[i_idx] - measured)
+            residual = wrap_deg(delta[j_idx] - delta[i_idx] - measured)
             weight = base_weight / (1.0 + (residual / scale) ** 2)
             rows = np.zeros((len(pairs), n))
             rows[np.arange(len(pairs)), j_idx] = 1.0

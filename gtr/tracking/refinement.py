@@ -1,0 +1,164 @@
+"""Keyframe refinement: ICP-style rounds on the fused keyframe model (point-to-plane + the photometric
+term against the last keyframe, Levenberg–Marquardt in ``direct.align``), the 1-D spin scan of a
+low-texture symmetric object (print images, ``print_image``), and 3DGS render-and-compare on
+keyframes of low geometric complexity (``splat.keyframes``). A mixin of ``OnlineTracker``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from gtr.geometry import geodesic_deg, invert_pose, project, transform_points
+from gtr.results import FLAG_GS_REFINED, FLAG_GS_REJECTED, FLAG_ICP_REJECTED, FLAG_LOST
+from gtr.tracking.direct import (GeometricTarget, PhotometricTarget, align, blind_rotation_axis, drop_static_samples,
+                                 spin_scan, unobservable_anchor)
+from gtr.tracking.geometry3d import ObjectModel, associate, frame_cloud, geometric_complexity
+from gtr.tracking.print_image import mask_box, print_image, static_background
+from gtr.tracking.state import Keyframe, TrackedFrame
+
+
+class KeyframeRefinement:
+    """The refinement stage of ``OnlineTracker``."""
+
+    def _refine(self, frame: TrackedFrame, pose: np.ndarray) -> np.ndarray:
+        """ICP-style rounds on the keyframe model — associate at the current estimate, then one joint
+        photometric (against the last keyframe) + point-to-plane Levenberg–Marquardt — from ``pose``.
+
+        Correspondences are re-found only between rounds, not inside the solver, so that directions the
+        geometry cannot see are not dragged by the partial view's boundary; implausible corrections
+        are rejected.
+        """
+        frame.cloud = frame_cloud(frame.depth_m, self.K, frame.mask, self.config.voxel_m)
+        return self._refine_against(frame, pose, self.model, self.keyframes[-1])
+
+    def _refine_against(self, frame: TrackedFrame, pose: np.ndarray, model: ObjectModel, keyframe: Keyframe
+                        ) -> np.ndarray:
+        """The refinement of :meth:`_refine` against a given model and photometric keyframe."""
+        cfg = self.config
+        points = np.asarray(frame.cloud.points)
+        if len(model) < 50 or len(points) < 50:
+            return pose
+        # Low texture: the image term would mostly see appearance that stays put (shading, highlights,
+        # shadows) and vote for "still", unless those samples are dropped (static_appearance_tol) —
+        # then it is used on low-texture frames, lost or not (image_term_low_texture).
+        # Lost (textured): no texture evidence supports the start, so the image term would only pull toward "still".
+        if frame.low_texture:
+            use_image = cfg.image_term_low_texture
+        else:
+            use_image = not frame.flags & FLAG_LOST
+        photometric = keyframe.photometric if use_image else None
+        if photometric is not None and frame.low_texture and cfg.static_appearance_tol > 0:
+            photometric = drop_static_samples(photometric, frame.photo_image, cfg.static_appearance_tol)
+        # Low texture on a symmetric object: its spin comes from a 1-D search over the samples that changed.
+        scan_target = None
+        if frame.low_texture and cfg.spin_scan_deg > 0 and cfg.static_appearance_tol > 0:
+            scan_target = drop_static_samples(keyframe.photometric, frame.photo_image, cfg.static_appearance_tol)
+        corners = np.asarray(model.cloud.get_axis_aligned_bounding_box().get_box_points())
+        refined = pose
+        for round_index, gate in enumerate(cfg.icp_distances_m):
+            frame_idx, model_idx, fitness = associate(points, model, refined, gate)
+            if fitness < cfg.icp_min_fitness or len(frame_idx) < 10:
+                frame.flags |= FLAG_ICP_REJECTED
+                return pose
+            geometric = GeometricTarget(points[frame_idx], model.points[model_idx], model.normals[model_idx])
+            # A lost frame's start is the motion prediction: hold it firmly where geometry is blind
+            # (lost_anchor = unobservable), or in every direction (all).
+            lost = bool(frame.flags & FLAG_LOST)
+            anchor = cfg.anchor_points_lost if lost and cfg.lost_anchor == "all" else cfg.anchor_points
+            blind = unobservable_anchor(refined, geometric, cfg.anchor_points_lost, cfg.geometric_sigma_m,
+                                        cfg.lost_observable_ratio, cfg.lost_observable_ratio_translation) \
+                if lost and cfg.lost_anchor == "unobservable" else None
+            # Coarse-to-fine image levels in the first round; later rounds only polish at the finest.
+            levels = cfg.photometric_blur_px if round_index == 0 else cfg.photometric_blur_px[-1:]
+            image_target = photometric
+            if frame.low_texture and photometric is not None and cfg.static_appearance_tol > 0:
+                # Few informative samples: blurred, the static appearance around them takes over again.
+                levels = cfg.photometric_blur_px[-1:]
+                if round_index == 0 and len(cfg.icp_distances_m) > 1:
+                    image_target = None  # geometry first: a shift left in the start would read as spin
+            last_round = round_index == len(cfg.icp_distances_m) - 1
+            if last_round:  # after a geometric round: a shift left in the start would read as spin
+                axis = blind_rotation_axis(refined, geometric, cfg.lost_observable_ratio)
+                frame.spin_blind = axis is not None
+                if axis is not None and scan_target is not None and len(scan_target) >= cfg.spin_scan_min_samples:
+                    frame.blind_axis = axis[0]
+                    target, image, reference = self._spin_comparison(frame, refined, axis, keyframe, scan_target)
+                    gain = cfg.spin_scan_min_gain if reference is None else cfg.spin_print_min_gain
+                    refined, _ = spin_scan(refined, self.K, target, image, axis, cfg.spin_scan_deg,
+                                           cfg.spin_scan_step_deg, cfg.photometric_blur_px[-1], gain,
+                                           cfg.spin_scan_min_distinct)
+            result = align(refined, self.K, image_target, frame.photo_image, geometric, cfg.geometric_sigma_m,
+                           levels, cfg.refine_iterations, anchors_obj=corners, anchor_points=anchor,
+                           blind_anchor=blind)
+            refined = result.ob_in_cam
+        correction_deg = geodesic_deg(refined[:3, :3], pose[:3, :3])
+        correction_m = np.linalg.norm(refined[:3, 3] - pose[:3, 3])
+        if correction_deg > cfg.icp_max_correction_deg or correction_m > cfg.icp_max_correction_m:
+            frame.flags |= FLAG_ICP_REJECTED
+            return pose
+        return refined
+
+    def _spin_comparison(self, frame: TrackedFrame, pose: np.ndarray, axis: tuple[np.ndarray, np.ndarray],
+                         keyframe: Keyframe, plain: PhotometricTarget
+                         ) -> tuple[PhotometricTarget, np.ndarray, Keyframe | None]:
+        """What the spin scan compares: the frame's print image with the print-image samples of a keyframe
+        turned ``spin_scan_gap_deg`` back (against a wider gap a small lag per frame cannot hide in the
+        scan's resolution) when print images apply, else ``plain`` with the frame's image; and that
+        keyframe (None for plain images)."""
+        cfg = self.config
+        if cfg.spin_print_frames <= 0 or keyframe is not self.keyframes[-1]:
+            return plain, frame.photo_image, None
+        printed = self._print_image(frame, pose, axis)
+        reference = self._spin_reference(pose)
+        if printed is None or reference.spin_target is None:
+            return plain, frame.photo_image, None
+        return drop_static_samples(reference.spin_target, printed, cfg.spin_print_static_tol), printed, reference
+
+    def _print_image(self, frame: TrackedFrame, pose: np.ndarray, axis: tuple[np.ndarray, np.ndarray]
+                     ) -> np.ndarray | None:
+        """The frame's print image against the median of the last ``spin_print_frames`` keyframes, each
+        shifted so that a point of the spin axis (camera frame, at ``pose``) lands where it does in the
+        frame; None unless enough keyframes kept their grey image and each differs from ``pose`` by a
+        rotation about the axis (off-axis part under 3°: only a pure spin keeps the shading in place)."""
+        count = self.config.spin_print_frames
+        recent = [kf for kf in self.keyframes[-count:] if kf.gray is not None]
+        if len(recent) < max(3, count // 2):
+            return None
+        direction, on_axis_cam = axis
+        for kf in recent:
+            rotvec = Rotation.from_matrix(pose[:3, :3] @ kf.ob_in_cam[:3, :3].T).as_rotvec()
+            if np.degrees(np.linalg.norm(rotvec - (rotvec @ direction) * direction)) > 3.0:
+                return None
+        box = mask_box(frame.mask)
+        if box is None:
+            return None
+        on_axis_obj = transform_points(invert_pose(pose), on_axis_cam[None])
+        centre = project(on_axis_cam[None], self.K)[0]
+        shifts = [centre - project(transform_points(kf.ob_in_cam, on_axis_obj), self.K)[0] for kf in recent]
+        background = static_background([kf.gray for kf in recent] + [frame.gray], shifts + [np.zeros(2)], box)
+        frame.print_image = print_image(frame.gray, background, box, self.config.normalise_sigma_px)
+        return frame.print_image
+
+    def _spin_reference(self, pose: np.ndarray) -> Keyframe:
+        """The latest of the last ``spin_scan_lookback`` keyframes turned at least ``spin_scan_gap_deg``
+        from ``pose``, else the last keyframe."""
+        cfg = self.config
+        if cfg.spin_scan_gap_deg > 0:
+            for kf in reversed(self.keyframes[-cfg.spin_scan_lookback:]):
+                if geodesic_deg(kf.ob_in_cam[:3, :3], pose[:3, :3]) >= cfg.spin_scan_gap_deg:
+                    return kf
+        return self.keyframes[-1]
+
+    def _frame_complexity(self, frame: TrackedFrame) -> float:
+        """Geometric complexity (mean local curvature) of the frame's masked depth."""
+        if frame.cloud is None:
+            frame.cloud = frame_cloud(frame.depth_m, self.K, frame.mask, self.config.voxel_m)
+        return geometric_complexity(frame.cloud, self.config.complexity_radius_m)
+
+    def _refine_splat(self, frame: TrackedFrame, pose: np.ndarray) -> np.ndarray:
+        """3DGS render-and-compare of a new keyframe against the earlier keyframes' Gaussians."""
+        refined, result, accepted = self.splats.refine(frame.rgb, frame.depth_m, frame.mask, pose)
+        if result is not None:
+            frame.flags |= FLAG_GS_REFINED if accepted else FLAG_GS_REJECTED
+        return refined
