@@ -262,14 +262,17 @@ def spin_informative(pose: np.ndarray, K: np.ndarray, target: PhotometricTarget,
 
 def spin_scan(pose: np.ndarray, K: np.ndarray, target: PhotometricTarget, image: np.ndarray,
               axis: tuple[np.ndarray, np.ndarray], range_deg: float, step_deg: float, blur_px: float = 1.0,
-              min_gain: float = 0.1, min_distinct: float = 0.3) -> tuple[np.ndarray, float | None]:
+              min_gain: float = 0.1, min_distinct: float = 0.3, static_deg: float | None = None,
+              exclusion_deg: float = 0.0) -> tuple[np.ndarray, float | None]:
     """Search the rotation about ``axis`` (unit direction, point; camera frame) over ±``range_deg`` for
     the lowest robust photometric cost of ``target`` warped into ``image`` (the frame's locally normalised
     image, blurred by ``blur_px``). A 1-D global search: the spin of a symmetric object has no
     geometric basin and its photometric one is narrow. Returns (pose, angle° applied), angle None when
     there is no answer: the start is kept unless the best angle lowers the cost by ``min_gain`` of the
     start's and lies ``min_distinct`` below the median over the scan (a flat curve — the mark out of
-    view, a periodic print — has no answer)."""
+    view, a periodic print — has no answer). With ``exclusion_deg`` > 0 the angles within it of
+    ``static_deg`` (where appearance fixed to the camera lines up with the target's keyframe: "no spin")
+    are no answer either; the start's own cost still gates the rest."""
     from gtr.geometry import make_pose, rotation_about
 
     direction, point = axis
@@ -290,11 +293,14 @@ def spin_scan(pose: np.ndarray, K: np.ndarray, target: PhotometricTarget, image:
     angles = np.arange(-range_deg, range_deg + 1e-9, step_deg)
     costs = np.array([cost(a) for a in angles])
     start = cost(0.0)
-    best = int(np.argmin(costs))
+    allowed = np.ones(len(angles), bool)
+    if static_deg is not None and exclusion_deg > 0:
+        allowed = np.abs(angles - static_deg) > exclusion_deg
+    best = int(np.argmin(np.where(allowed, costs, np.inf)))
     if costs[best] > (1.0 - min_gain) * start or costs[best] > (1.0 - min_distinct) * float(np.median(costs)):
         return pose, None
     angle = float(angles[best])
-    if 0 < best < len(angles) - 1:  # parabola through the minimum and its neighbours: below the step
+    if 0 < best < len(angles) - 1 and allowed[best - 1] and allowed[best + 1]:  # parabola: below the step
         left, mid, right = costs[best - 1], costs[best], costs[best + 1]
         curvature = left - 2 * mid + right
         if curvature > 0:

@@ -85,9 +85,16 @@ class KeyframeRefinement:
                     frame.blind_axis = axis[0]
                     target, image, reference = self._spin_comparison(frame, refined, axis, keyframe, scan_target)
                     gain = cfg.spin_scan_min_gain if reference is None else cfg.spin_print_min_gain
-                    refined, _ = spin_scan(refined, self.K, target, image, axis, cfg.spin_scan_deg,
-                                           cfg.spin_scan_step_deg, cfg.photometric_blur_px[-1], gain,
-                                           cfg.spin_scan_min_distinct)
+                    static = _static_angle_deg(refined, keyframe if reference is None else reference, axis)
+                    refined, answer = spin_scan(refined, self.K, target, image, axis, cfg.spin_scan_deg,
+                                                cfg.spin_scan_step_deg, cfg.photometric_blur_px[-1], gain,
+                                                cfg.spin_scan_min_distinct, static,
+                                                cfg.spin_scan_static_exclusion_deg)
+                    if answer is not None and cfg.spin_scan_holds and blind is None:
+                        # the align after it sees the static appearance again: the blind rotation stays
+                        blind = unobservable_anchor(refined, geometric, cfg.anchor_points_lost,
+                                                    cfg.geometric_sigma_m, cfg.lost_observable_ratio,
+                                                    cfg.lost_observable_ratio_translation)
             result = align(refined, self.K, image_target, frame.photo_image, geometric, cfg.geometric_sigma_m,
                            levels, cfg.refine_iterations, anchors_obj=corners, anchor_points=anchor,
                            blind_anchor=blind)
@@ -162,3 +169,11 @@ class KeyframeRefinement:
         if result is not None:
             frame.flags |= FLAG_GS_REFINED if accepted else FLAG_GS_REJECTED
         return refined
+
+
+def _static_angle_deg(pose: np.ndarray, keyframe: Keyframe, axis: tuple[np.ndarray, np.ndarray]) -> float:
+    """The spin-scan angle (degrees about the camera-frame ``axis`` direction, applied on the left of
+    ``pose``) that turns the frame back to ``keyframe``'s angle about the axis: where a symmetric object's
+    appearance fixed to the camera (shading, highlights, the silhouette) lines up with the keyframe's."""
+    turned = Rotation.from_matrix(pose[:3, :3] @ keyframe.ob_in_cam[:3, :3].T).as_rotvec()
+    return -float(np.degrees(turned @ axis[0]))

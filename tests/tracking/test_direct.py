@@ -126,6 +126,13 @@ def test_spin_scan_finds_the_spin_from_the_print_and_says_when_it_cannot(bottle_
     flat = np.zeros_like(image)
     kept, none = spin_scan(start, seq.K, target, flat, axis, 8.0, 0.5, min_gain=0.0, min_distinct=0.15)
     assert none is None and np.array_equal(kept, start)
+    # the angles about where static appearance lines up are never the answer; elsewhere the scan is unchanged
+    _, same = spin_scan(start, seq.K, target, image, axis, 8.0, 0.5, min_gain=0.0, min_distinct=0.15,
+                        static_deg=5.0, exclusion_deg=1.5)
+    assert same == angle
+    _, other = spin_scan(start, seq.K, target, image, axis, 8.0, 0.5, min_gain=0.0, min_distinct=0.15,
+                         static_deg=-3.0, exclusion_deg=1.5)
+    assert other is None or abs(other + 3.0) > 1.5
 
 
 
