@@ -20,8 +20,8 @@ spin_print_static_tol: 0.3
 spin_print_min_gain: 0.05
 spin_scan_gap_deg: 16.0         # print images: against the latest keyframe turned this far back
 spin_scan_lookback: 20
-spin_scan_static_exclusion_deg: 0.0  # the scan ignores ± this about the angle where static appearance lines up
-spin_scan_holds: false          # a scan answer holds the blind rotation in the align after it
+spin_scan_static_exclusion_deg: 1.5  # the scan ignores ± this about the angle where static appearance lines up
+spin_scan_holds: true           # a scan answer holds the blind rotation in the align after it
 verify_geometry: true           # lost / re-localised poses checked against ICP from the prediction
 verify_fitness_margin: 0.05
 verify_rmse_ratio: 0.8

@@ -60,9 +60,9 @@ class TrackerConfig:
     spin_print_min_gain: float = 0.05       # ... print images: the scan's answer lowers the cost by this share
     spin_scan_gap_deg: float = 16.0         # ... print images: against the latest keyframe turned this far
     spin_scan_lookback: int = 20            # ... among this many recent keyframes (else the last one)
-    spin_scan_static_exclusion_deg: float = 0.0  # ... ignores ± this about the angle where the frame's static
+    spin_scan_static_exclusion_deg: float = 1.5  # ... ignores ± this about the angle where the frame's static
                                             #     appearance lines up with the compared keyframe's (0 = off)
-    spin_scan_holds: bool = False           # ... an answer holds the blind rotation in the align after it
+    spin_scan_holds: bool = True            # ... an answer holds the blind rotation in the align after it
     verify_geometry: bool = True            # lost / re-localised poses must fit the model as well as ICP does
     verify_fitness_margin: float = 0.05     # ... ICP from the prediction wins by this much more fitness
     verify_rmse_ratio: float = 0.8          # ... or, at equal fitness, by this ratio of inlier RMSE
