@@ -25,6 +25,8 @@ import pypose as pp
 import torch
 from torch import nn
 
+from gtr.lie import so3_exp_torch
+
 KERNELS = ("huber", "cauchy", "none")
 
 
@@ -97,22 +99,6 @@ class PGOResult:
     edges_kept: np.ndarray      # [E] bool: edges that passed the loop verification
 
 
-def _rotation(omega: torch.Tensor) -> torch.Tensor:
-    """Rodrigues: rotation matrices [N, 3, 3] of axis-angle vectors [N, 3] (plain torch ops, so that
-    forward-mode autodiff can batch through it; pypose's LieTensor cannot be vmapped with jvp)."""
-    theta2 = (omega * omega).sum(-1, keepdim=True)
-    small = theta2 < 1e-12
-    theta = torch.sqrt(torch.where(small, torch.ones_like(theta2), theta2))
-    a = torch.where(small, 1 - theta2 / 6, torch.sin(theta) / theta)
-    b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / torch.where(small, torch.ones_like(theta2),
-                                                                                       theta2))
-    x, y, z = omega.unbind(-1)
-    zero = torch.zeros_like(x)
-    skew = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).reshape(omega.shape[:-1] + (3, 3))
-    eye = torch.eye(3, dtype=omega.dtype).expand_as(skew)
-    return eye + a[..., None] * skew + b[..., None] * (skew @ skew)
-
-
 class ReprojectionGraph(nn.Module):
     """The pose graph as a module whose forward returns per-correspondence residuals [M, 2] (pixels).
 
@@ -139,7 +125,7 @@ class ReprojectionGraph(nn.Module):
 
     def node_matrices(self) -> tuple[torch.Tensor, torch.Tensor]:
         """(rotations [N, 3, 3], translations [N, 3]) of the current object-in-camera poses."""
-        delta_r = _rotation(self.tangent[:, :3])
+        delta_r = so3_exp_torch(self.tangent[:, :3])
         rotation = self.base[:, :3, :3] @ delta_r
         translation = (self.base[:, :3, :3] @ self.tangent[:, 3:, None])[..., 0] + self.base[:, :3, 3]
         return rotation, translation

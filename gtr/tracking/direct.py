@@ -21,9 +21,9 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from gtr.geometry import invert_pose, transform_points
+from gtr.lie import decoupled_exp, decoupled_log, skew
 
 
 @dataclass
@@ -120,20 +120,6 @@ def _bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
                      cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).ravel()
 
 
-def _exp(xi: np.ndarray) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(xi[:3]).as_matrix()
-    T[:3, 3] = xi[3:]
-    return T
-
-
-def _skew_rows(points: np.ndarray) -> np.ndarray:
-    """[N, 3, 3] of −[p]× (the derivative of ω × p with respect to ω)."""
-    x, y, z = points[:, 0], points[:, 1], points[:, 2]
-    zero = np.zeros_like(x)
-    return -np.stack([np.stack([zero, -z, y], 1), np.stack([z, zero, -x], 1), np.stack([-y, x, zero], 1)], 1)
-
-
 def photometric_terms(pose: np.ndarray, target: PhotometricTarget, target_intensity: np.ndarray, image: np.ndarray,
                       grad_x: np.ndarray, grad_y: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Residuals [M'] and Jacobians [M', 6] of the photometric term at ``pose`` (visible points only)."""
@@ -150,7 +136,7 @@ def photometric_terms(pose: np.ndarray, target: PhotometricTarget, target_intens
     du = np.stack([K[0, 0] / z, np.zeros_like(z), -K[0, 0] * points[:, 0] / z ** 2], 1)
     dv = np.stack([np.zeros_like(z), K[1, 1] / z, -K[1, 1] * points[:, 1] / z ** 2], 1)
     d_image = gx[:, None] * du + gy[:, None] * dv                      # dI/dY [M, 3]
-    jac = np.concatenate([np.einsum("ni,nij->nj", d_image, _skew_rows(points)), d_image], axis=1)
+    jac = np.concatenate([np.einsum("ni,nij->nj", d_image, _minus_skew(points)), d_image], axis=1)
     return residual, jac
 
 
@@ -173,7 +159,7 @@ def anchor_terms(pose: np.ndarray, start: np.ndarray, anchors_obj: np.ndarray) -
     with y = P·x, exp(ξ)·y ≈ y + ω×y + v, so ∂/∂ω = −[y]× and ∂/∂v = I."""
     moved = transform_points(pose, anchors_obj)
     residual = (moved - transform_points(start, anchors_obj)).ravel()
-    jac = np.concatenate([_skew_rows(moved), np.broadcast_to(np.eye(3), (len(moved), 3, 3))], axis=2)
+    jac = np.concatenate([_minus_skew(moved), np.broadcast_to(np.eye(3), (len(moved), 3, 3))], axis=2)
     return residual, jac.reshape(-1, 6)
 
 
@@ -311,14 +297,13 @@ def spin_scan(pose: np.ndarray, K: np.ndarray, target: PhotometricTarget, image:
 
 def _centred_scaling(centre: np.ndarray, radius: float) -> np.ndarray:
     """The 6x6 map [ω, v] → [r ω, v + ω × c] (rotation about ``centre``, in metres at ``radius``)."""
-    minus_skew = _skew_rows(centre[None])[0]  # −[c]×: ω × c = −[c]× ω
+    minus_skew = _minus_skew(centre[None])[0]  # −[c]×: ω × c = −[c]× ω
     return np.block([[radius * np.eye(3), np.zeros((3, 3))], [minus_skew, np.eye(3)]])
 
 
 def _tangent_from(start: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """[ω, v] with pose ≈ _exp([ω, v]) · start."""
-    delta = pose @ invert_pose(start)
-    return np.concatenate([Rotation.from_matrix(delta[:3, :3]).as_rotvec(), delta[:3, 3]])
+    """[ω, v] with pose = decoupled_exp([ω, v]) · start."""
+    return decoupled_log(pose @ invert_pose(start))
 
 
 def _huber_weights(residual: np.ndarray, scale: float) -> np.ndarray:
@@ -396,7 +381,7 @@ def align(pose: np.ndarray, K: np.ndarray, photometric: PhotometricTarget | None
             total += 1
             diag = np.diag(np.diag(H)) + np.eye(6) * 1e-9
             delta = -np.linalg.solve(H + lam * diag, g)
-            trial = _exp(delta) @ pose
+            trial = decoupled_exp(delta) @ pose
             H_t, g_t, cost_t, rp_t, rg_t = system(trial)
             if cost_t <= cost:
                 pose, H, g, cost, photo_rmse, geo_rmse = trial, H_t, g_t, cost_t, rp_t, rg_t
@@ -411,3 +396,8 @@ def align(pose: np.ndarray, K: np.ndarray, photometric: PhotometricTarget | None
     U, _, Vt = np.linalg.svd(pose[:3, :3])  # re-orthonormalise after the multiplicative updates
     pose[:3, :3] = U @ Vt
     return AlignResult(pose, total, photo_rmse, geo_rmse, info)
+
+
+def _minus_skew(points: np.ndarray) -> np.ndarray:
+    """[N, 3, 3] of −[p]× (the derivative of ω × p with respect to ω)."""
+    return -skew(points)
