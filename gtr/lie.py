@@ -48,6 +48,12 @@ def so3_log(rotation: np.ndarray) -> np.ndarray:
     return Rotation.from_matrix(np.asarray(rotation, np.float64)).as_rotvec()
 
 
+def angle_about(rotation: np.ndarray, direction: np.ndarray) -> float:
+    """The part of ``rotation`` [3, 3] about the unit ``direction`` (radians, signed): its rotation
+    vector's component along it."""
+    return float(so3_log(rotation) @ direction)
+
+
 def so3_exp_torch(omega: torch.Tensor) -> torch.Tensor:
     """Rodrigues for a batch: rotation matrices [..., 3, 3] of rotation vectors [..., 3], in plain torch ops
     (so that forward-mode autodiff can batch through it; pypose's LieTensor cannot be vmapped with jvp)."""

@@ -5,7 +5,7 @@ import pypose as pp
 import pytest
 import torch
 
-from gtr.lie import (decoupled_exp, decoupled_log, se3_exp, se3_log, skew, so3_exp, so3_exp_torch, so3_log)
+from gtr.lie import (angle_about, decoupled_exp, decoupled_log, se3_exp, se3_log, skew, so3_exp, so3_exp_torch, so3_log)
 
 RNG = np.random.default_rng(7)
 TANGENTS = [RNG.normal(size=6) * [1.0, 1.0, 1.0, 0.1, 0.1, 0.1] for _ in range(20)] + \
@@ -49,3 +49,10 @@ def test_torch_rodrigues_matches_scipy_in_both_branches_and_its_gradient_is_righ
     assert so3_exp_torch(batch).shape == (2, 3, 3, 3)
     for omega in (torch.tensor(RNG.normal(size=(3, 3))), torch.full((1, 3), 1e-8)):
         assert torch.autograd.gradcheck(so3_exp_torch, (omega.clone().requires_grad_(True),))
+
+
+def test_angle_about_is_the_signed_turn_about_a_direction():
+    direction = np.array([0.0, 0.6, 0.8])
+    turn = so3_exp(0.3 * direction)
+    assert abs(angle_about(turn, direction) - 0.3) < 1e-12 and abs(angle_about(turn.T, direction) + 0.3) < 1e-12
+    assert abs(angle_about(turn, np.array([1.0, 0.0, 0.0]))) < 1e-12

@@ -10,6 +10,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from gtr.geometry import geodesic_deg, invert_pose, project, transform_points
+from gtr.lie import angle_about
 from gtr.results import FLAG_GS_REFINED, FLAG_GS_REJECTED, FLAG_ICP_REJECTED, FLAG_LOST
 from gtr.tracking.direct import (GeometricTarget, PhotometricTarget, align, blind_rotation_axis, drop_static_samples,
                                  spin_scan, unobservable_anchor)
@@ -175,5 +176,4 @@ def _static_angle_deg(pose: np.ndarray, keyframe: Keyframe, axis: tuple[np.ndarr
     """The spin-scan angle (degrees about the camera-frame ``axis`` direction, applied on the left of
     ``pose``) that turns the frame back to ``keyframe``'s angle about the axis: where a symmetric object's
     appearance fixed to the camera (shading, highlights, the silhouette) lines up with the keyframe's."""
-    turned = Rotation.from_matrix(pose[:3, :3] @ keyframe.ob_in_cam[:3, :3].T).as_rotvec()
-    return -float(np.degrees(turned @ axis[0]))
+    return -float(np.degrees(angle_about(pose[:3, :3] @ keyframe.ob_in_cam[:3, :3].T, axis[0])))

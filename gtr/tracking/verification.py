@@ -9,6 +9,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from gtr.geometry import is_rigid
+from gtr.lie import angle_about
 from gtr.results import FLAG_GEOMETRY_OVERRULED, FLAG_LOST, FLAG_RELOCALISED, FLAG_SILHOUETTE_OVERRULED
 from gtr.tracking.direct import GeometricTarget, blind_rotation_axis
 from gtr.tracking.geometry3d import associate, frame_cloud, geometric_fit, icp_to_model
@@ -91,7 +92,7 @@ class PoseVerification:
         if axis is None:
             return geometric_pose
         direction, point = axis
-        angle = float(Rotation.from_matrix(pose[:3, :3] @ geometric_pose[:3, :3].T).as_rotvec() @ direction)
+        angle = angle_about(pose[:3, :3] @ geometric_pose[:3, :3].T, direction)
         turn = Rotation.from_rotvec(angle * direction).as_matrix()
         spin = np.eye(4)
         spin[:3, :3], spin[:3, 3] = turn, point - turn @ point
