@@ -140,8 +140,9 @@ def test_the_spin_graph_rewrites_the_poses_once_and_forgets_the_stale_mesh(tmp_p
 def test_print_images_hold_a_sparse_print_can_and_a_stopped_coast_resumes_identically(tmp_path):
     """A can with a few sparse marks (randomised development seed 1000, 640x480: its marks are 1–2 px at
     320x240) turning 4° per frame, then tilting. The spin scan on print images (static shading divided
-    out) keeps the turn's rate, and the coasting stops when the tilt begins; plain images, as before,
-    under-turn. Stopped inside the stopped coast, the run resumes to the same poses."""
+    out) keeps more of the turn's rate than plain images (both with the spin scan's static exclusion and
+    hold on), and the coasting stops when the tilt begins. Stopped inside the stopped coast, the run
+    resumes to the same poses."""
     from gtr.metrics.pose import evaluate_poses
     from gtr.results import FLAG_COAST_STOPPED
 
@@ -163,7 +164,7 @@ def test_print_images_hold_a_sparse_print_can_and_a_stopped_coast_resumes_identi
     plain = OnlineTracker(seq.K, TrackerConfig(spin_print_frames=0, coast_break_deg=0.0))
     before = np.stack([plain.step(seq.rgb(i), seq.depth_m(i), seq.mask(i)).ob_in_cam for i in range(len(seq))])
     was = evaluate_poses(before, seq.gt_poses(), vertices).R_err_deg
-    assert now < 45.0 and was > 55.0, (now, was)  # measured 35.9 and 63.8
+    assert now < 35.0 and was > now + 10.0, (now, was)  # measured 29.9 and 46.8 (session 17: 35.9, 63.8)
 
     stopped = [i for i in range(len(seq)) if store.result(i).flags & FLAG_COAST_STOPPED]
     assert stopped, "the tilt did not stop the coasting"
