@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import shutil
 import json
 import time
 from dataclasses import dataclass
@@ -35,7 +36,7 @@ from gtr.metrics.shape import evaluate_shape
 from gtr.recon.tsdf import TsdfConfig, fuse_tsdf
 from gtr.pgo.spin import optimise_spin, spin_view
 from gtr.results import FLAG_LOST, FLAG_LOW_TEXTURE, FLAG_RELOCALISED
-from gtr.synth.generate import SynthSpec, generate_sequence
+from gtr.synth.generate import RENDERER_VERSION, SynthSpec, generate_sequence
 from gtr.synth.trajectory import TurntableTrajectory
 from gtr.tracking.odometry import IcpBaseline, OdometryBaseline
 from gtr.tracking.tracker import OnlineTracker, TrackerConfig
@@ -178,11 +179,24 @@ def evaluate_case(seq: Sequence, poses: np.ndarray, frames: list[int], masks=Non
     return row
 
 
+def _stale(data: Path) -> bool:
+    """A cached sequence folder rendered by another renderer version than this generator's."""
+    info_path = data / "synth.json"
+    if not info_path.is_file():
+        return False
+    info = json.loads(info_path.read_text())
+    return info.get("renderer", {}).get("version", 1) != RENDERER_VERSION
+
+
 def run_case(case: Case, args, configs: list[tuple[str, list[str]]], baselines: bool,
              mask_modes: tuple[str, ...] = ("per_frame",)) -> list[dict]:
     """Generate (once) and evaluate one sequence: gtr per config (and mask mode) and the two baselines
     (cached). A first-mask-only run also gets the IoU of each propagated mask with the true one."""
     data = args.out / "data" / case.folder_name
+    if _stale(data):  # rendered by an older renderer: regenerated, and its cached rows dropped
+        shutil.rmtree(data, ignore_errors=True)
+        for cached in (args.out / "cases").glob(f"{case.folder_name}__*.json"):
+            cached.unlink()
     if not (data / "synth.json").is_file():
         generate_sequence(SynthSpec(object=case.name, frames=args.frames, noise=case.noise, seed=case.seed,
                                     width=args.width, height=args.height, variety="random",

@@ -20,6 +20,11 @@ from gtr.synth.variants import make_random_object
 
 NOISE_MODELS = ("none", "real")
 VARIETIES = ("classic", "random")
+# Renderer versions of the randomised scenes, written to synth.json; the bench regenerates a cached
+# sequence whose version differs. 1: shading normals interpolated over the mesh's own triangles;
+# 2 (session 19): long triangles cut to RANDOM_SHADING_EDGE_SHARE of the diagonal first.
+RENDERER_VERSION = 2
+RANDOM_SHADING_EDGE_SHARE = 0.02
 
 
 @dataclass
@@ -56,10 +61,22 @@ class SynthSpec:
             self.trajectory = TurntableTrajectory(**self.trajectory)
 
 
-def generate_sequence(spec: SynthSpec, out_dir: str | Path, progress: bool = True) -> Path:
-    """Render ``spec`` into ``out_dir`` (rgb/, depth/, masks/, cam_K.txt, annotated_poses/, gt_mesh.ply)."""
-    out_dir = Path(out_dir)
-    start = time.perf_counter()
+@dataclass
+class Scene:
+    """What ``generate_sequence`` renders: the object, its poses (object-in-camera 4x4 per frame), the
+    intrinsics, the light, the optional table and occluder, and the renderer that holds them."""
+    obj: object
+    poses: np.ndarray
+    K: np.ndarray
+    lighting: Lighting
+    table: object | None
+    occluder: HandOccluder | None
+    renderer: RaycastRenderer
+    shading_edge_share: float
+
+
+def build_scene(spec: SynthSpec) -> Scene:
+    """The scene of ``spec``, drawn from its seed exactly as ``generate_sequence`` draws it."""
     K = default_intrinsics(spec.width, spec.height)
     poses = spec.trajectory.poses(spec.frames)
     scene_rng = np.random.default_rng([spec.seed, 104729])
@@ -78,7 +95,22 @@ def generate_sequence(spec: SynthSpec, out_dir: str | Path, progress: bool = Tru
         wall = Wall(np.random.default_rng(spec.seed + 1))
     if spec.occluder == "hand":
         occluder = HandOccluder(scene_rng, poses, float(np.linalg.norm(obj.mesh.extents)) / 2)
-    renderer = RaycastRenderer(obj, K, spec.width, spec.height, wall, lighting, table=table, occluder=occluder)
+    # The randomised scenes cut long triangles before shading (no facet-bound shadow band on a can's side,
+    # session 19); the classic scenes keep the shading that issues 3-6 measured on.
+    shading_edge_share = RANDOM_SHADING_EDGE_SHARE if spec.variety == "random" else 0.0
+    renderer = RaycastRenderer(obj, K, spec.width, spec.height, wall, lighting, table=table, occluder=occluder,
+                               shading_edge_share=shading_edge_share)
+    return Scene(obj, poses, K, lighting, table, occluder, renderer, shading_edge_share)
+
+
+def generate_sequence(spec: SynthSpec, out_dir: str | Path, progress: bool = True) -> Path:
+    """Render ``spec`` into ``out_dir`` (rgb/, depth/, masks/, cam_K.txt, annotated_poses/, gt_mesh.ply)."""
+    out_dir = Path(out_dir)
+    start = time.perf_counter()
+    scene = build_scene(spec)
+    obj, poses, K, lighting, table, occluder, renderer = (scene.obj, scene.poses, scene.K, scene.lighting,
+                                                          scene.table, scene.occluder, scene.renderer)
+    shading_edge_share = scene.shading_edge_share
     noise_rng = np.random.default_rng(spec.seed + 2)
     writer = SequenceWriter(out_dir, K)
     occluded = []
@@ -106,6 +138,8 @@ def generate_sequence(spec: SynthSpec, out_dir: str | Path, progress: bool = Tru
         "object": {"appearance": obj.appearance, "geometry": obj.geometry, "axis_symmetric": obj.axis_symmetric,
                    "extents_m": [float(e) for e in obj.mesh.extents], "faces": int(len(obj.mesh.faces)),
                    "print": obj.print_family, "specular": obj.specular, "shape": obj.shape},
+        "renderer": {"version": RENDERER_VERSION if spec.variety == "random" else 1,
+                     "shading_edge_share": shading_edge_share},
         "scene": {"towards_light": list(lighting.towards_light), "ambient": lighting.ambient,
                   "diffuse": lighting.diffuse, "shadows": lighting.shadows, "table": table is not None,
                   "occluder": spec.occluder,

@@ -78,8 +78,17 @@ class Wall:
 class _Caster:
     """Ray casting against one watertight mesh in its own frame, with smooth shading normals."""
 
-    def __init__(self, mesh: trimesh.Trimesh):
-        # Split vertices at sharp edges so interpolated normals are smooth on curves, crisp at edges.
+    def __init__(self, mesh: trimesh.Trimesh, max_edge_share: float = 0.0):
+        # With ``max_edge_share`` > 0, long triangles are first cut to that share of the mesh's diagonal:
+        # a vertex normal averaged over a rim's chamfer would otherwise be interpolated down a can's whole
+        # side, the lit side would carry a shading normal that its geometry (and so its shadow rays)
+        # contradicts, and a hard shadow band would run along the terminator and move with the facets,
+        # not with the print. Then vertices are split at sharp edges so interpolated normals are smooth
+        # on curves and crisp at edges.
+        if max_edge_share > 0:
+            vertices, faces = trimesh.remesh.subdivide_to_size(
+                mesh.vertices, mesh.faces, max_edge_share * float(np.linalg.norm(mesh.extents)))
+            mesh = trimesh.Trimesh(vertices, faces, process=False)
         shading = trimesh.graph.smooth_shade(mesh, angle=np.radians(35.0))
         self.vertices = np.asarray(shading.vertices, np.float64)
         self.faces = np.asarray(shading.faces, np.int64)
@@ -147,18 +156,19 @@ class RaycastRenderer:
 
     ``table``: an optional support surface (``gtr.synth.scene.Table``) drawn in front of the wall where
     it is nearer; ``occluder``: an optional moving occluder (``gtr.synth.scene.HandOccluder``) with
-    ``mesh``, ``albedo`` and ``pose(index)``.
+    ``mesh``, ``albedo`` and ``pose(index)``. ``shading_edge_share``: long triangles are cut to this share
+    of each mesh's diagonal before its shading normals are interpolated (0 keeps the mesh as it is).
     """
 
     def __init__(self, obj: SynthObject, K: np.ndarray, width: int, height: int, wall: Wall | None,
-                 lighting: Lighting = Lighting(), table=None, occluder=None):
+                 lighting: Lighting = Lighting(), table=None, occluder=None, shading_edge_share: float = 0.0):
         self.obj = obj
         self.K = np.asarray(K, np.float64)
         self.width, self.height = width, height
         self.lighting = lighting
-        self.caster = _Caster(obj.mesh)
+        self.caster = _Caster(obj.mesh, shading_edge_share)
         self.occluder = occluder
-        self.occluder_caster = _Caster(occluder.mesh) if occluder is not None else None
+        self.occluder_caster = _Caster(occluder.mesh, shading_edge_share) if occluder is not None else None
         u, v = pixel_grid(height, width)
         self.rays_cam = np.stack([(u - self.K[0, 2]) / self.K[0, 0], (v - self.K[1, 2]) / self.K[1, 1],
                                   np.ones_like(u)], axis=-1)

@@ -12,7 +12,7 @@ import trimesh
 from gtr.geometry import backproject, invert_pose, transform_points
 from gtr.io.sequence import open_sequence
 from gtr.metrics.shape import distances_to_surface
-from gtr.synth.generate import SynthSpec, generate_sequence
+from gtr.synth.generate import SynthSpec, build_scene, generate_sequence
 from gtr.synth.objects import PROCEDURAL_OBJECTS
 from gtr.synth.prints import PRINT_FAMILIES, draw_print
 from gtr.synth.render import Lighting, RaycastRenderer, default_intrinsics
@@ -95,3 +95,32 @@ def test_hand_occluder_is_excluded_from_the_mask(tmp_path):
             assert np.median(seq.depth_m(index)[occluder]) < np.median(seq.depth_m(index)[mask]) - 0.05
             hidden += 1
     assert hidden > 0
+
+
+def _side_shading_steps(spec: SynthSpec, shading_edge_share: float) -> float:
+    """The largest jump in shading alone (a white print) between neighbouring pixels across a can's side,
+    inside its silhouette and away from its rims (the middle half of the rows): a smooth cylinder under one
+    light has none, whatever the light."""
+    scene = build_scene(spec)
+    renderer = RaycastRenderer(scene.obj, scene.K, spec.width, spec.height, None, scene.lighting,
+                               shading_edge_share=shading_edge_share)
+    renderer.obj.albedo = lambda points, normals: np.ones((len(points), 3))
+    frame = renderer.render(scene.poses[0])
+    inside = cv2.erode(frame.mask.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+    rows = np.flatnonzero(inside.any(axis=1))
+    middle = slice(rows[0] + len(rows) // 4, rows[-1] - len(rows) // 4)
+    grey, inside = frame.rgb[middle].mean(axis=2), inside[middle]
+    both = inside[:, 1:] & inside[:, :-1]
+    return float(np.abs(np.diff(grey, axis=1))[both].max())
+
+
+def test_a_can_side_has_no_shadow_band_bound_to_its_facets():
+    """Session 19: a vertex normal averaged over a can's rim chamfer was interpolated down its whole
+    side (one triangle tall), so a lit strip near the terminator carried a shading normal its geometry
+    contradicts; the shadow rays then cut a hard band there that moved with the facets, not the print
+    (development can s1009: a 17-level step in its rendering; 0.107 in white shading, now 0.015). The randomised scenes cut long triangles first."""
+    spec = SynthSpec(object="can", frames=120, seed=1009, variety="random")
+    assert build_scene(spec).shading_edge_share > 0
+    before = _side_shading_steps(spec, 0.0)
+    now = _side_shading_steps(spec, build_scene(spec).shading_edge_share)
+    assert before > 0.06 and now < 0.03, (before, now)  # measured 0.107 and 0.015
