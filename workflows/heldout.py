@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import argparse
 import itertools
-import shutil
 import json
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path

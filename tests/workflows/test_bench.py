@@ -109,3 +109,16 @@ def test_one_pixel_short_removes_exactly_the_kth_pixel():
     mask[1:4, 2:5] = True
     short = one_pixel_short(mask, 2)
     assert np.count_nonzero(mask ^ short) == 1 and not short[1, 3] and mask[1, 3]
+
+
+def test_a_cached_sequence_of_another_renderer_version_is_stale(tmp_path):
+    """The held-out bench regenerates a cached sequence that an older renderer drew (session 19's shading
+    fix): version 1 or no version is stale, the current one is not, a missing folder is simply absent."""
+    from gtr.synth.generate import RENDERER_VERSION
+    from workflows.heldout import _stale
+
+    assert not _stale(tmp_path / "missing")
+    for info, stale in (({}, True), ({"renderer": {"version": 1}}, True),
+                        ({"renderer": {"version": RENDERER_VERSION}}, False)):
+        (tmp_path / "synth.json").write_text(json.dumps(info))
+        assert _stale(tmp_path) == stale, info
