@@ -97,11 +97,10 @@ def test_hand_occluder_is_excluded_from_the_mask(tmp_path):
     assert hidden > 0
 
 
-def _side_shading_steps(spec: SynthSpec, shading_edge_share: float) -> float:
+def _side_shading_steps(scene, spec: SynthSpec, shading_edge_share: float) -> float:
     """The largest jump in shading alone (a white print) between neighbouring pixels across a can's side,
     inside its silhouette and away from its rims (the middle half of the rows): a smooth cylinder under one
-    light has none, whatever the light."""
-    scene = build_scene(spec)
+    light has none, whatever the light. ``scene``: ``build_scene(spec)``."""
     renderer = RaycastRenderer(scene.obj, scene.K, spec.width, spec.height, None, scene.lighting,
                                shading_edge_share=shading_edge_share)
     renderer.obj.albedo = lambda points, normals: np.ones((len(points), 3))
@@ -118,9 +117,11 @@ def test_a_can_side_has_no_shadow_band_bound_to_its_facets():
     """Session 19: a vertex normal averaged over a can's rim chamfer was interpolated down its whole
     side (one triangle tall), so a lit strip near the terminator carried a shading normal its geometry
     contradicts; the shadow rays then cut a hard band there that moved with the facets, not the print
-    (development can s1009: a 17-level step in its rendering; 0.107 in white shading, now 0.015). The randomised scenes cut long triangles first."""
+    (development can s1009: a 17-level step in its rendering; 0.107 in white shading, now 0.015). The
+    randomised scenes cut long triangles first."""
     spec = SynthSpec(object="can", frames=120, seed=1009, variety="random")
-    assert build_scene(spec).shading_edge_share > 0
-    before = _side_shading_steps(spec, 0.0)
-    now = _side_shading_steps(spec, build_scene(spec).shading_edge_share)
+    scene = build_scene(spec)
+    assert scene.shading_edge_share > 0
+    before = _side_shading_steps(scene, spec, 0.0)
+    now = _side_shading_steps(scene, spec, scene.shading_edge_share)
     assert before > 0.06 and now < 0.03, (before, now)  # measured 0.107 and 0.015
