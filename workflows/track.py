@@ -81,7 +81,7 @@ def correct_spin_offline(store: RunStore, config: TrackerConfig) -> dict:
     """The spin graph (``spin=on``, :mod:`gtr.pgo.spin`) over the stored keyframes: rewrite every frame
     relative to its corrected keyframe, unmark the reconstruction stages built from the old poses, and mark
     the stage done; returns ``{"keyframes_moved", "max_correction_deg", "measured", "pairs", "coverage",
-    "declined", "seconds"}`` (``declined``: why nothing moved, "" when it ran)."""
+    "near_agreement", "declined", "seconds"}`` (``declined``: why nothing moved, "" when it ran)."""
     start = time.perf_counter()
     results = [store.result(i) for i in range(store.n_frames)]
     views = [spin_view(i, store.rgb(i), store.depth_m(i), results[i].mask, results[i].ob_in_cam,
@@ -92,7 +92,7 @@ def correct_spin_offline(store: RunStore, config: TrackerConfig) -> dict:
         _move_keyframes(store, found.poses, keep=(OFFLINE_PGO_STAGE, SPIN_GRAPH_STAGE))
     info = {"keyframes_moved": len(found.poses), "max_correction_deg": round(found.max_correction_deg, 2),
             "measured": found.measured, "pairs": found.pairs, "coverage": round(found.coverage, 2),
-            "declined": found.declined, "seconds": round(time.perf_counter() - start, 3)}
+            "near_agreement": round(found.near_agreement, 3), "declined": found.declined, "seconds": round(time.perf_counter() - start, 3)}
     store.mark_stage_done(SPIN_GRAPH_STAGE, info)
     return info
 

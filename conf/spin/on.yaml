@@ -23,6 +23,7 @@ exclusion_deg: 2.0         # (every other local maximum of the correlation)
 static_template: false     # subtract the strips' median at the same camera angle (over-corrects: off)
 static_exclusion_deg: 3.0  # the shift where camera-fixed appearance lines up is ignored
 min_coverage: 0.5          # near pairs span at least this share of the pure-spin keyframe intervals
+min_near_agreement: 0.96   # ... and this share of them lie within 3 deg of the solution (else declined)
 near_keyframes: 6          # pairs up to this far apart set the corrections ...
 far_gate_deg: 5.0          # ... farther ones must agree within max(far_gate_deg,
 far_gate_per_keyframe: 0.3 #    far_gate_per_keyframe x keyframes apart)

@@ -58,6 +58,7 @@ class SpinGraphConfig:
     static_template: bool = False     # subtract the strips' median at the same camera angle
     static_exclusion_deg: float = 3.0  # ignore the correlation where camera-fixed appearance lines up
     min_coverage: float = 0.5         # near pairs span at least this share of the pure-spin keyframe intervals
+    min_near_agreement: float = 0.96  # ... and this share of them lie within 3° of the solution (self-consistent print)
     near_keyframes: int = 6           # pairs up to this many keyframes apart set the corrections ...
     far_gate_deg: float = 5.0         # ... farther pairs must agree within max(this,
     far_gate_per_keyframe: float = 0.3  # this × keyframes apart)
@@ -101,6 +102,7 @@ class SpinGraphResult:
     pairs: int                            # pair measurements kept
     agreement: float = 0.0                # share of all measured pairs within 3° of the solution
     coverage: float = 0.0                 # share of the pure-spin keyframe intervals inside a near pair
+    near_agreement: float = 0.0           # share of the near pairs within 3° of the solution
     declined: str = ""                    # why nothing moved ("" when it ran)
 
     @property
@@ -185,12 +187,18 @@ def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig 
         spanned[i:j] = True
     turning = np.array(pure[1:], bool)
     coverage = float(spanned[turning].mean()) if turning.any() else 0.0
+    near_agree = float(np.mean([abs(wrap_deg(delta[j] - delta[i] - d)) <= 3.0 for i, j, d, _ in near]))
     if coverage < config.min_coverage:  # a few pairs would set the rate of the whole turn
-        return SpinGraphResult({}, {}, axis, len(measured), len(pairs), agree, coverage,
+        return SpinGraphResult({}, {}, axis, len(measured), len(pairs), agree, coverage, near_agree,
                                declined=f"near pairs span {coverage:.0%} of the turn")
+    # Pairs a few keyframes apart that no one set of corrections explains: the strips' correlation read
+    # something other than the print (a repeated mark, camera-fixed shading left in a banded print).
+    if near_agree < config.min_near_agreement:
+        return SpinGraphResult({}, {}, axis, len(measured), len(pairs), agree, coverage, near_agree,
+                               declined=f"near pairs {near_agree:.0%} consistent")
     corrections = {v.index: float(d) for v, d in zip(views, delta)}
     poses = {v.index: v.ob_in_cam @ spin_about(axis, d) for v, d in zip(views, delta) if abs(d) > 1e-6}
-    return SpinGraphResult(corrections, poses, axis, len(measured), len(pairs), agree, coverage)
+    return SpinGraphResult(corrections, poses, axis, len(measured), len(pairs), agree, coverage, near_agree)
 
 
 # ------------------------------------------------------------------------------------------ strips

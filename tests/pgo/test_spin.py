@@ -81,3 +81,28 @@ def test_a_box_has_no_symmetry_axis(tmp_path_factory):
     assert symmetry_axis(views, seq.K, ON) is None
     result = optimise_spin(views, seq.K, ON)
     assert result.poses == {} and result.declined == "not a surface of revolution"
+
+
+def test_near_pairs_that_no_correction_explains_decline_the_graph(can_views, monkeypatch):
+    """A share of near pairs that contradict every set of corrections (what a banded spray's strips gave:
+    development sprays s1003/s1004/s1009, 91/93/79 % consistent, wrecked from 12.5/4.7/18.2° to 41–62°)
+    declines the graph; the can's own pairs are consistent and it runs."""
+    import gtr.pgo.spin as spin
+
+    views, seq = can_views
+    measure = spin._pair_measurements
+    clean = optimise_spin(views, seq.K, ON)
+    assert clean.declined == "" and clean.near_agreement > 0.97, (clean.declined, clean.near_agreement)
+
+    def contradicted(*args, **kwargs):
+        pairs = measure(*args, **kwargs)
+        near = [k for k, p in enumerate(pairs) if p[1] - p[0] <= ON.near_keyframes]
+        bad = set(near[::8])  # one near pair in eight reads 20° off
+        return [(i, j, d + 20.0, w) if k in bad else (i, j, d, w) for k, (i, j, d, w) in enumerate(pairs)]
+
+    monkeypatch.setattr(spin, "_pair_measurements", contradicted)
+    result = optimise_spin(views, seq.K, ON)
+    assert result.poses == {} and result.declined.endswith("consistent"), result.declined
+    assert 0.80 < result.near_agreement < 0.92, result.near_agreement
+    looser = optimise_spin(views, seq.K, SpinGraphConfig(enabled=True, min_near_agreement=0.8))
+    assert looser.declined == "" and looser.poses  # the robust solve itself still ignores the outliers
