@@ -3,7 +3,7 @@ defaults:
   - tracker: auto
   - refine: icp
   - pgo: "off"
-  - spin: "off"
+  - spin: "on"
   - recon: gs_tsdf
   - ray: local
   - synth: demo

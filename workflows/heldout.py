@@ -18,6 +18,8 @@ Results per sequence are cached under OUT/cases, so a re-run resumes.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import hashlib
 import itertools
 import json
 import shutil
@@ -179,6 +181,13 @@ def evaluate_case(seq: Sequence, poses: np.ndarray, frames: list[int], masks=Non
     return row
 
 
+def settings_digest(config: TrackerConfig) -> str:
+    """A short digest of every tracker setting (offline passes included): a cached gtr row is reused only
+    under the same settings, so a change of the defaults re-runs it."""
+    text = json.dumps(dataclasses.asdict(config), sort_keys=True, default=str)
+    return hashlib.sha1(text.encode()).hexdigest()[:12]
+
+
 def _stale(data: Path) -> bool:
     """A cached sequence folder rendered by another renderer version than this generator's."""
     info_path = data / "synth.json"
@@ -217,9 +226,13 @@ def run_case(case: Case, args, configs: list[tuple[str, list[str]]], baselines: 
         methods += [(b, None, False, 0) for b in BASELINES]
     for method, overrides, first_mask_only, perturbed in methods:
         cache = args.out / "cases" / f"{case.folder_name}__{method.replace(' ', '_').replace('=', '-')}.json"
+        config = composed_config(overrides) if overrides is not None else None
+        settings = settings_digest(config) if config is not None else None
         if cache.is_file():
-            rows.append(json.loads(cache.read_text()))
-            continue
+            cached = json.loads(cache.read_text())
+            if cached.get("settings") == settings:  # a gtr row of other defaults (a changed release) is re-run
+                rows.append(cached)
+                continue
         seq = seq or open_sequence(data, check_images=False)
         start = time.perf_counter()
         if overrides is None:
@@ -229,7 +242,7 @@ def run_case(case: Case, args, configs: list[tuple[str, list[str]]], baselines: 
             row = evaluate_case(seq, poses, list(range(0, len(seq), BASELINE_TSDF_STRIDE)))
             extra = {}
         else:
-            tracked = track_sequence(seq, composed_config(overrides), first_mask_only,
+            tracked = track_sequence(seq, config, first_mask_only,
                                      one_pixel_short(seq.mask(0), perturbed) if perturbed else None)
             fps = tracked["fps"]
             row = evaluate_case(seq, tracked["poses"], tracked["keyframes"], tracked["masks"])
@@ -239,7 +252,7 @@ def run_case(case: Case, args, configs: list[tuple[str, list[str]]], baselines: 
                      "relocalised": int(np.count_nonzero(flags & FLAG_RELOCALISED)),
                      "keyframes": len(tracked["keyframes"]),
                      "confidence_median": float(np.median(tracked["confidence"]))}
-        row.update({"method": method, "sequence": case.folder_name, "object": case.name, "noise": case.noise,
+        row.update({"method": method, "settings": settings, "sequence": case.folder_name, "object": case.name, "noise": case.noise,
                     "occluder": case.occluder, "seed": case.seed, "print": info["object"]["print"],
                     "fps": fps, **extra})
         cache.parent.mkdir(parents=True, exist_ok=True)

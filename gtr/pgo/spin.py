@@ -35,7 +35,7 @@ from gtr.pgo.spin_axis import axis_fit, perpendicular_basis, refine_axis, spin_a
 class SpinGraphConfig:
     """Settings of the offline spin graph (``spin=`` config group)."""
 
-    enabled: bool = False
+    enabled: bool = True              # the default since session 20 (spin=off turns it off)
     min_low_texture: float = 0.5      # only where this share of keyframes was low-texture (the tracker had no points)
     min_axis_fit: float = 0.95        # share of the mantle within 1.5 mm of the radius profile (0 = no check)
     axis_ratio: float = 0.02          # the fused model is axis-symmetric: its weakest rotation below this share

@@ -122,3 +122,14 @@ def test_a_cached_sequence_of_another_renderer_version_is_stale(tmp_path):
                         ({"renderer": {"version": RENDERER_VERSION}}, False)):
         (tmp_path / "synth.json").write_text(json.dumps(info))
         assert _stale(tmp_path) == stale, info
+
+
+def test_a_cached_gtr_row_is_tied_to_the_settings_it_ran_with():
+    """The held-out bench reuses a cached gtr row only under the same tracker settings: the spin graph's
+    default (on since session 20) or any knob changes the digest; the same overrides give the same one."""
+    from workflows.heldout import composed_config, settings_digest
+
+    defaults = settings_digest(composed_config([]))
+    assert defaults == settings_digest(composed_config([]))
+    assert defaults != settings_digest(composed_config(["spin=off"]))
+    assert defaults != settings_digest(composed_config(["refine.spin_scan_deg=4.0"]))

@@ -79,12 +79,15 @@ def test_resume_inside_a_lost_streak_coasts_on_the_same_velocity(tmp_path):
 
 
 def _tracked_with_a_mesh(tmp_path, spec: SynthSpec):
-    """``spec`` generated, ingested and tracked with the defaults, and a mesh marked built from those poses;
-    returns (store path, the tracked poses)."""
+    """``spec`` generated, ingested and tracked with the defaults but the offline passes off (``spin=off``),
+    and a mesh marked built from those poses; returns (store path, the tracked poses)."""
+    from gtr.pgo.spin import SpinGraphConfig
+
     seq_dir = generate_sequence(spec, tmp_path / "seq", progress=False)
     store_path = tmp_path / "run.zarr"
     ingest_sequence(str(seq_dir), str(store_path), progress=False)
-    TrackingActor(str(store_path), dataclasses.asdict(TrackerConfig())).run(progress=False)
+    TrackingActor(str(store_path), dataclasses.asdict(TrackerConfig(spin=SpinGraphConfig(enabled=False)))
+                  ).run(progress=False)
     RunStore.open(store_path).mark_stage_done("recon", {"vertices": 1})
     return store_path, RunStore.open(store_path).poses()
 
