@@ -323,7 +323,7 @@ def _fmt(value: float | None) -> str:
 def split_table(rows: list[dict], split: str, objects: list[str], noises: list[str], occluders: list[str]) -> str:
     """Markdown per (noise, occluder, class): per-method median / p90 / worst R, median T and CD; the count
     of sequences where a gtr method is > 1° above the better baseline."""
-    lines = [f"| split | noise | occluder | class | method | n | R° median | R° p90 | R° worst | T mm median | "
+    lines = ["| split | noise | occluder | class | method | n | R° median | R° p90 | R° worst | T mm median | "
              "CD mm median | F median | mask IoU median | > best baseline + 1° |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     methods = list(dict.fromkeys(r["method"] for r in rows))
