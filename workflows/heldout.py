@@ -252,8 +252,8 @@ def run_case(case: Case, args, configs: list[tuple[str, list[str]]], baselines: 
                      "relocalised": int(np.count_nonzero(flags & FLAG_RELOCALISED)),
                      "keyframes": len(tracked["keyframes"]),
                      "confidence_median": float(np.median(tracked["confidence"]))}
-        row.update({"method": method, "settings": settings, "sequence": case.folder_name, "object": case.name, "noise": case.noise,
-                    "occluder": case.occluder, "seed": case.seed, "print": info["object"]["print"],
+        row.update({"method": method, "settings": settings, "sequence": case.folder_name, "object": case.name,
+                    "noise": case.noise, "occluder": case.occluder, "seed": case.seed, "print": info["object"]["print"],
                     "fps": fps, **extra})
         cache.parent.mkdir(parents=True, exist_ok=True)
         cache.write_text(json.dumps(row, default=float))

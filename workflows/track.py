@@ -92,7 +92,8 @@ def correct_spin_offline(store: RunStore, config: TrackerConfig) -> dict:
         _move_keyframes(store, found.poses, keep=(OFFLINE_PGO_STAGE, SPIN_GRAPH_STAGE))
     info = {"keyframes_moved": len(found.poses), "max_correction_deg": round(found.max_correction_deg, 2),
             "measured": found.measured, "pairs": found.pairs, "coverage": round(found.coverage, 2),
-            "near_agreement": round(found.near_agreement, 3), "declined": found.declined, "seconds": round(time.perf_counter() - start, 3)}
+            "near_agreement": round(found.near_agreement, 3), "declined": found.declined,
+            "seconds": round(time.perf_counter() - start, 3)}
     store.mark_stage_done(SPIN_GRAPH_STAGE, info)
     return info
 

@@ -181,13 +181,13 @@ def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig 
         delta = _solve(len(views), near + far, pure, frames, config, start=delta, turned=turned)
     everything = pairs
     pairs = near + far
-    agree = float(np.mean([abs(wrap_deg(delta[j] - delta[i] - d)) <= 3.0 for i, j, d, _ in everything]))
+    agree = _share_explained(delta, everything)
     spanned = np.zeros(len(views) - 1, bool)   # keyframe intervals inside a near pair
     for i, j, _, _ in near:
         spanned[i:j] = True
     turning = np.array(pure[1:], bool)
     coverage = float(spanned[turning].mean()) if turning.any() else 0.0
-    near_agree = float(np.mean([abs(wrap_deg(delta[j] - delta[i] - d)) <= 3.0 for i, j, d, _ in near]))
+    near_agree = _share_explained(delta, near)
     if coverage < config.min_coverage:  # a few pairs would set the rate of the whole turn
         return SpinGraphResult({}, {}, axis, len(measured), len(pairs), agree, coverage, near_agree,
                                declined=f"near pairs span {coverage:.0%} of the turn")
@@ -199,6 +199,11 @@ def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig 
     corrections = {v.index: float(d) for v, d in zip(views, delta)}
     poses = {v.index: v.ob_in_cam @ spin_about(axis, d) for v, d in zip(views, delta) if abs(d) > 1e-6}
     return SpinGraphResult(corrections, poses, axis, len(measured), len(pairs), agree, coverage, near_agree)
+
+
+def _share_explained(delta: np.ndarray, pairs: list[tuple[int, int, float, float]], tol_deg: float = 3.0) -> float:
+    """Share of the pair measurements (i, j, δ_j − δ_i, weight) within ``tol_deg`` of the corrections ``delta``."""
+    return float(np.mean([abs(wrap_deg(delta[j] - delta[i] - d)) <= tol_deg for i, j, d, _ in pairs]))
 
 
 # ------------------------------------------------------------------------------------------ strips
