@@ -135,17 +135,27 @@ def symmetry_axis(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig
     return axis
 
 
+def declined_by_flags(low_texture: list[bool], config: SpinGraphConfig) -> str:
+    """Why the graph does nothing, from the keyframes' low-texture flags alone ("" when it may run): it is
+    off, too few keyframes, or the tracker followed points on most of them (its spin is measured already).
+    Callers check this before they read any keyframe's images."""
+    if not config.enabled:
+        return "off"
+    if len(low_texture) < config.min_measured:
+        return f"{len(low_texture)} keyframes"
+    textured = 1.0 - float(np.mean(low_texture))
+    if 1.0 - textured < config.min_low_texture:
+        return f"textured ({textured:.0%} of the keyframes)"
+    return ""
+
+
 def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig = SpinGraphConfig()
                   ) -> SpinGraphResult:
     """Corrections about the symmetry axis for every keyframe (see the module docstring); an empty result
     when the object is not axis-symmetric or too few keyframes show a print."""
-    if not config.enabled:
-        return SpinGraphResult({}, {}, None, 0, 0, declined="off")
-    if len(views) < config.min_measured:
-        return SpinGraphResult({}, {}, None, 0, 0, declined=f"{len(views)} keyframes")
-    textured = 1.0 - float(np.mean([v.low_texture for v in views]))
-    if 1.0 - textured < config.min_low_texture:  # the tracker followed points: its spin is measured already
-        return SpinGraphResult({}, {}, None, 0, 0, declined=f"textured ({textured:.0%} of the keyframes)")
+    reason = declined_by_flags([v.low_texture for v in views], config)
+    if reason:
+        return SpinGraphResult({}, {}, None, 0, 0, declined=reason)
     axis = symmetry_axis(views, K, config)
     if axis is None:
         return SpinGraphResult({}, {}, None, 0, 0, declined="not a surface of revolution")

@@ -106,3 +106,14 @@ def test_near_pairs_that_no_correction_explains_decline_the_graph(can_views, mon
     assert 0.80 < result.near_agreement < 0.92, result.near_agreement
     looser = optimise_spin(views, seq.K, SpinGraphConfig(enabled=True, min_near_agreement=0.8))
     assert looser.declined == "" and looser.poses  # the robust solve itself still ignores the outliers
+
+
+def test_what_the_flags_alone_decline_needs_no_image():
+    """The checks callers run before reading any keyframe image (a textured demo box spent 3.1 s loading its
+    40 keyframes only to be declined): off, too few keyframes, mostly textured; else the graph may run."""
+    from gtr.pgo.spin import declined_by_flags
+
+    assert declined_by_flags([True] * 10, SpinGraphConfig(enabled=False)) == "off"
+    assert declined_by_flags([True, True], ON) == "2 keyframes"
+    assert declined_by_flags([False] * 7 + [True] * 3, ON) == "textured (70% of the keyframes)"
+    assert declined_by_flags([False] * 4 + [True] * 6, ON) == ""
