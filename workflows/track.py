@@ -12,7 +12,7 @@ import numpy as np
 from tqdm import tqdm
 
 from gtr.pgo.loop import reexpress_poses
-from gtr.pgo.spin import SpinGraphResult, declined_by_flags, optimise_spin, spin_view
+from gtr.pgo.spin import optimise_spin_over, spin_view
 from gtr.results import FLAG_ABSENT, FLAG_COAST_STOPPED, FLAG_LOST, FLAG_LOW_TEXTURE, FLAG_SPIN_BLIND
 from gtr.tracking.tracker import OnlineTracker, TrackerConfig
 from storage.store import RunStore, changed_keys
@@ -85,14 +85,10 @@ def correct_spin_offline(store: RunStore, config: TrackerConfig) -> dict:
     start = time.perf_counter()
     results = [store.result(i) for i in range(store.n_frames)]
     keyframes = [i for i in range(store.n_frames) if results[i].keyframe]
-    low_texture = [bool(results[i].flags & FLAG_LOW_TEXTURE) for i in keyframes]
-    reason = declined_by_flags(low_texture, config.spin)
-    if reason:  # e.g. a textured object: no keyframe image is read
-        found = SpinGraphResult({}, {}, None, 0, 0, declined=reason)
-    else:
-        views = [spin_view(i, store.rgb(i), store.depth_m(i), results[i].mask, results[i].ob_in_cam, low)
-                 for i, low in zip(keyframes, low_texture)]
-        found = optimise_spin(views, store.K, config.spin)
+    found = optimise_spin_over(
+        keyframes, [bool(results[i].flags & FLAG_LOW_TEXTURE) for i in keyframes],
+        lambda i, low: spin_view(i, store.rgb(i), store.depth_m(i), results[i].mask, results[i].ob_in_cam, low),
+        store.K, config.spin)
     if found.poses:
         _move_keyframes(store, found.poses, keep=(OFFLINE_PGO_STAGE, SPIN_GRAPH_STAGE))
     info = {"keyframes_moved": len(found.poses), "max_correction_deg": round(found.max_correction_deg, 2),

@@ -19,6 +19,7 @@ poses are object-in-camera 4x4 (OpenCV camera). The axis itself: ``spin_axis``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import cv2
 import numpy as np
@@ -147,6 +148,16 @@ def declined_by_flags(low_texture: list[bool], config: SpinGraphConfig) -> str:
     if 1.0 - textured < config.min_low_texture:
         return f"textured ({textured:.0%} of the keyframes)"
     return ""
+
+
+def optimise_spin_over(keyframes: list[int], low_texture: list[bool], view_of: Callable[[int, bool], SpinView],
+                       K: np.ndarray, config: SpinGraphConfig) -> SpinGraphResult:
+    """:func:`optimise_spin` over the keyframes (frame indices, their low-texture flags), reading each one's
+    view (``view_of(index, low_texture)``) only where the flags alone do not decline the graph."""
+    reason = declined_by_flags(low_texture, config)
+    if reason:
+        return SpinGraphResult({}, {}, None, 0, 0, declined=reason)
+    return optimise_spin([view_of(i, low) for i, low in zip(keyframes, low_texture)], K, config)
 
 
 def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig = SpinGraphConfig()
