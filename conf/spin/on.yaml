@@ -22,11 +22,12 @@ min_margin: 0.08           # the peak beats any other more than exclusion_deg aw
 exclusion_deg: 2.0         # (every other local maximum of the correlation)
 static_template: false     # subtract the strips' median at the same camera angle (over-corrects: off)
 static_exclusion_deg: 3.0  # the shift where camera-fixed appearance lines up is ignored
-min_coverage: 0.5          # near pairs span at least this share of the pure-spin keyframe intervals
+min_coverage: 0.5          # the pairs kept (near, far within their gate) span at least this share of the pure-spin keyframe intervals
 min_near_agreement: 0.96   # ... and this share of them lie within 3 deg of the solution (else declined)
 near_keyframes: 6          # pairs up to this far apart set the corrections ...
 far_gate_deg: 5.0          # ... farther ones must agree within max(far_gate_deg,
 far_gate_per_keyframe: 0.3 #    far_gate_per_keyframe x keyframes apart)
+far_gate_per_gap_deg: 1.5  #    + this per turning keyframe interval between them that no near pair spans
 rate_of: turn              # the constant-rate prior holds the corrected turn (turn) or the correction (correction)
 rate_weight: 4.0           # constant-rate prior over pure-spin keyframes
 hold_weight: 1.0           # elsewhere (the tilt): no turn about the axis

@@ -13,7 +13,7 @@ corrections δ (graduated Cauchy kernel; a constant-rate prior where a keyframe 
 previous one, a constant-correction prior elsewhere; δ = 0 at the first keyframe, which defines the
 object frame) gives every keyframe's correction T ← T · S(δ), S the rotation by δ about the axis
 (object frame). Frames between keyframes keep their pose relative to their keyframe. Degrees, metres;
-poses are object-in-camera 4x4 (OpenCV camera). The axis itself: ``spin_axis``.
+poses are object-in-camera 4x4 (OpenCV camera). The axis itself: ``spin_axis``; the solve: ``spin_solve``.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from gtr.tracking.direct import GeometricTarget, blind_rotation_axis
 from gtr.tracking.geometry3d import ObjectModel, frame_cloud
 from gtr.tracking.print_image import mask_box, static_background
 from gtr.pgo.spin_axis import axis_fit, perpendicular_basis, refine_axis, spin_about, wrap_deg
+from gtr.pgo.spin_solve import solve_corrections
 
 
 @dataclass(frozen=True)
@@ -58,11 +59,14 @@ class SpinGraphConfig:
     exclusion_deg: float = 2.0
     static_template: bool = False     # subtract the strips' median at the same camera angle
     static_exclusion_deg: float = 3.0  # ignore the correlation where camera-fixed appearance lines up
-    min_coverage: float = 0.5         # near pairs span at least this share of the pure-spin keyframe intervals
+    min_coverage: float = 0.5         # pairs kept (near, or far ones within their gate) span at least this share of
+                                      # the pure-spin keyframe intervals
     min_near_agreement: float = 0.96  # ... and this share of them lie within 3° of the solution (self-consistent print)
     near_keyframes: int = 6           # pairs up to this many keyframes apart set the corrections ...
     far_gate_deg: float = 5.0         # ... farther pairs must agree within max(this,
-    far_gate_per_keyframe: float = 0.3  # this × keyframes apart)
+    far_gate_per_keyframe: float = 0.3  # this × keyframes apart) + this many degrees per turning keyframe
+    far_gate_per_gap_deg: float = 1.5   # interval between them that no near pair spans (there the near chain is
+                                        # the constant-rate prior alone: a far pair is the only measurement)
     rate_of: str = "turn"             # the constant-rate prior holds the corrected turn (turn) or the correction
     rate_weight: float = 4.0          # constant-rate prior (per keyframe, against one pair measurement)
     hold_weight: float = 1.0          # constant-correction prior where the keyframe is not a pure spin
@@ -102,7 +106,7 @@ class SpinGraphResult:
     measured: int                         # keyframes with a print strip
     pairs: int                            # pair measurements kept
     agreement: float = 0.0                # share of all measured pairs within 3° of the solution
-    coverage: float = 0.0                 # share of the pure-spin keyframe intervals inside a near pair
+    coverage: float = 0.0                 # share of the pure-spin keyframe intervals inside a kept pair
     near_agreement: float = 0.0           # share of the near pairs within 3° of the solution
     declined: str = ""                    # why nothing moved ("" when it ran)
 
@@ -188,43 +192,20 @@ def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig 
     if config.rate_of == "turn":
         steps = [_relative_spin(a.ob_in_cam, b.ob_in_cam, axis[0])[0] for a, b in zip(views[:-1], views[1:])]
         turned = np.concatenate([[0.0], np.cumsum(steps)])
-    # Pairs a few keyframes apart are reliable (their true shift is small); far pairs alias on repeated
-    # marks and static appearance. The near chain sets the corrections; a far pair is kept only where it
-    # agrees with it within a gate that grows with the distance, and then refines them.
-    near = [p for p in pairs if p[1] - p[0] <= config.near_keyframes]
-    if not near:
+    found = solve_corrections(pairs, pure, frames, turned, config)
+    if found is None:
         return SpinGraphResult({}, {}, axis, len(measured), 0, declined="no near pair of strips matched")
-    delta = _solve(len(views), near, pure, frames, config, turned=turned)
-    far = [p for p in pairs if p[1] - p[0] > config.near_keyframes and
-           abs(wrap_deg(delta[p[1]] - delta[p[0]] - p[2])) <= max(config.far_gate_deg,
-                                                               config.far_gate_per_keyframe * (p[1] - p[0]))]
-    if far:
-        delta = _solve(len(views), near + far, pure, frames, config, start=delta, turned=turned)
-    everything = pairs
-    pairs = near + far
-    agree = _share_explained(delta, everything)
-    spanned = np.zeros(len(views) - 1, bool)   # keyframe intervals inside a near pair
-    for i, j, _, _ in near:
-        spanned[i:j] = True
-    turning = np.array(pure[1:], bool)
-    coverage = float(spanned[turning].mean()) if turning.any() else 0.0
-    near_agree = _share_explained(delta, near)
+    delta, coverage, near_agree = found.delta, found.coverage, found.near_agreement
+    result = (axis, len(measured), len(found.near) + len(found.far), found.agreement, coverage, near_agree)
     if coverage < config.min_coverage:  # a few pairs would set the rate of the whole turn
-        return SpinGraphResult({}, {}, axis, len(measured), len(pairs), agree, coverage, near_agree,
-                               declined=f"near pairs span {coverage:.0%} of the turn")
+        return SpinGraphResult({}, {}, *result, declined=f"pairs span {coverage:.0%} of the turn")
     # Pairs a few keyframes apart that no one set of corrections explains: the strips' correlation read
     # something other than the print (a repeated mark, camera-fixed shading left in a banded print).
     if near_agree < config.min_near_agreement:
-        return SpinGraphResult({}, {}, axis, len(measured), len(pairs), agree, coverage, near_agree,
-                               declined=f"near pairs {near_agree:.0%} consistent")
+        return SpinGraphResult({}, {}, *result, declined=f"near pairs {near_agree:.0%} consistent")
     corrections = {v.index: float(d) for v, d in zip(views, delta)}
     poses = {v.index: v.ob_in_cam @ spin_about(axis, d) for v, d in zip(views, delta) if abs(d) > 1e-6}
-    return SpinGraphResult(corrections, poses, axis, len(measured), len(pairs), agree, coverage, near_agree)
-
-
-def _share_explained(delta: np.ndarray, pairs: list[tuple[int, int, float, float]], tol_deg: float = 3.0) -> float:
-    """Share of the pair measurements (i, j, δ_j − δ_i, weight) within ``tol_deg`` of the corrections ``delta``."""
-    return float(np.mean([abs(wrap_deg(delta[j] - delta[i] - d)) <= tol_deg for i, j, d, _ in pairs]))
+    return SpinGraphResult(corrections, poses, *result)
 
 
 # ------------------------------------------------------------------------------------------ strips
@@ -428,54 +409,3 @@ def _pair_measurements(strips: list[_Strip | None], measured: list[int], static:
                 offset = 0.5 * (left - right) / curvature
             out.append((i, j, float(wrap_deg(shifts_deg[best] + offset * config.bin_deg)), peak))
     return out
-
-
-# ------------------------------------------------------------------------------------------ solve
-def _solve(n: int, pairs: list[tuple[int, int, float, float]], pure: list[bool], frames: list[int],
-           config: SpinGraphConfig, start: np.ndarray | None = None, turned: np.ndarray | None = None
-           ) -> np.ndarray:
-    """Robust 1-D least squares for δ [n] (degrees): pair terms δ_j − δ_i = d_ij (graduated Cauchy),
-    the constant-rate prior across pure-spin keyframes, the constant-correction prior elsewhere, δ_0 = 0;
-    from ``start`` (with the narrowest two kernel scales only) when given."""
-    i_idx = np.array([p[0] for p in pairs])
-    j_idx = np.array([p[1] for p in pairs])
-    measured = np.array([p[2] for p in pairs])
-    base_weight = np.array([p[3] for p in pairs])
-    t = np.asarray(frames, dtype=np.float64)
-    rows_prior, rhs_prior = [], []
-    for k in range(1, n):
-        if pure[k] and k + 1 < n and pure[k + 1]:  # constant rate over k-1, k, k+1 (frame-time spacing)
-            a, b = t[k] - t[k - 1], t[k + 1] - t[k]
-            row = np.zeros(n)
-            row[k - 1], row[k], row[k + 1] = 1.0 / a, -(1.0 / a + 1.0 / b), 1.0 / b
-            row = row * config.rate_weight * np.sqrt(a * b)
-            rows_prior.append(row)
-            # The turn, not the correction, keeps its rate: row · (ψ + δ) = 0 with ψ the estimated spin.
-            rhs_prior.append(-float(row @ turned) if turned is not None else 0.0)
-        elif not pure[k]:
-            row = np.zeros(n)
-            row[k - 1], row[k] = -1.0, 1.0
-            rows_prior.append(row * config.hold_weight)
-            # Not a pure spin (the tilt): no turn about the axis, as the tracker's coasting stop assumes.
-            rhs_prior.append(-float(row @ turned) * config.hold_weight if turned is not None else 0.0)
-    anchor = np.zeros(n)
-    anchor[0] = 100.0
-    prior = np.array(rows_prior + [anchor]) if rows_prior else anchor[None]
-    prior_target = np.array(rhs_prior + [0.0])
-    delta = np.zeros(n) if start is None else start.copy()
-    for scale in config.kernel_deg if start is None else config.kernel_deg[-2:]:
-        for _ in range(5):
-            residual = wrap_deg(delta[j_idx] - delta[i_idx] - measured)
-            weight = base_weight / (1.0 + (residual / scale) ** 2)
-            rows = np.zeros((len(pairs), n))
-            rows[np.arange(len(pairs)), j_idx] = 1.0
-            rows[np.arange(len(pairs)), i_idx] = -1.0
-            sqrt_w = np.sqrt(weight)
-            # Linearised about delta: (δ_j − δ_i) − d wrapped = residual → solve for the step.
-            A = np.vstack([rows * sqrt_w[:, None], prior])
-            b = np.concatenate([-residual * sqrt_w, prior_target - prior @ delta])
-            step = np.linalg.lstsq(A, b, rcond=None)[0]
-            delta = delta + step
-            if np.abs(step).max() < 1e-3:
-                break
-    return delta - delta[0]
