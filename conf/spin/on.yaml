@@ -3,6 +3,7 @@
 enabled: true
 min_low_texture: 0.5       # only where this share of keyframes was low-texture (the tracker had no points)
 min_axis_fit: 0.95         # a surface of revolution: this share of the mantle within 1.5 mm of the radius profile
+axis_fit_sigmas: 3.0       # ... or within this many robust sigma of its residuals, if wider (depth noise)
 axis_ratio: 0.02           # the fused model is axis-symmetric: its weakest rotation below this share
 voxel_m: 0.004
 bin_deg: 1.0               # unwrapped strips: angle bins (degrees) ...

@@ -39,7 +39,8 @@ class SpinGraphConfig:
 
     enabled: bool = True              # the default since session 20 (spin=off turns it off)
     min_low_texture: float = 0.5      # only where this share of keyframes was low-texture (the tracker had no points)
-    min_axis_fit: float = 0.95        # share of the mantle within 1.5 mm of the radius profile (0 = no check)
+    min_axis_fit: float = 0.95        # share of the mantle within 1.5 mm of the radius profile (0 = no check) ...
+    axis_fit_sigmas: float = 3.0      # ... or within this many robust σ of its residuals, if wider (depth noise)
     axis_ratio: float = 0.02          # the fused model is axis-symmetric: its weakest rotation below this share
     voxel_m: float = 0.004            # fused model for the axis
     bin_deg: float = 1.0              # unwrapped strip: angle bins ...
@@ -135,7 +136,8 @@ def symmetry_axis(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig
     if side.sum() < 100:
         return None
     axis = refine_axis(model.points[side], axis, config.bin_m)
-    if config.min_axis_fit > 0 and axis_fit(model.points[side], axis, config.bin_m) < config.min_axis_fit:
+    if config.min_axis_fit > 0 and axis_fit(model.points[side], axis, config.bin_m,
+                                           noise_sigmas=config.axis_fit_sigmas) < config.min_axis_fit:
         return None  # not a surface of revolution (a nozzle, a hood, a handle): the strips would be skewed
     return axis
 

@@ -9,10 +9,15 @@ import numpy as np
 from gtr.geometry import make_pose, rotation_about
 
 
-def axis_fit(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: float, tol_m: float = 0.0015
-              ) -> float:
-    """Share of ``points`` within ``tol_m`` of the per-height median radius about ``axis``."""
-    return float(np.mean(np.abs(radius_residual(points, axis, bin_m)) < tol_m))
+def axis_fit(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: float, tol_m: float = 0.0015,
+             noise_sigmas: float = 0.0) -> float:
+    """Share of ``points`` within ``tol_m`` of the per-height median radius about ``axis`` — or, when
+    ``noise_sigmas`` > 0 and it is wider, within that many robust standard deviations of the residuals
+    (1.4826 × their median absolute value): depth noise spreads a true surface of revolution evenly, while a
+    nozzle or a handle is a minority far off the profile."""
+    residual = np.abs(radius_residual(points, axis, bin_m))
+    tolerance = max(tol_m, noise_sigmas * 1.4826 * float(np.median(residual))) if len(residual) else tol_m
+    return float(np.mean(residual < tolerance))
 
 
 def radius_residual(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: float) -> np.ndarray:
