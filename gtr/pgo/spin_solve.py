@@ -12,16 +12,25 @@ solution is the constant-rate prior's guess and a far pair the only measurement)
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
 from gtr.pgo.spin_axis import wrap_deg
 
-if TYPE_CHECKING:
-    from gtr.pgo.spin import SpinGraphConfig
-
 Pair = tuple[int, int, float, float]   # (i, j, δ_j − δ_i in degrees, weight)
+
+
+class SolveSettings(Protocol):
+    """What the solve reads of ``gtr.pgo.spin.SpinGraphConfig`` (its docs hold the meanings)."""
+
+    near_keyframes: int
+    far_gate_deg: float
+    far_gate_per_keyframe: float
+    far_gate_per_gap_deg: float
+    rate_weight: float
+    hold_weight: float
+    kernel_deg: tuple[float, ...]
 
 
 @dataclass
@@ -35,7 +44,7 @@ class SpinSolution:
 
 
 def solve_corrections(pairs: list[Pair], pure: list[bool], frames: list[int], turned: np.ndarray | None,
-                      config: "SpinGraphConfig") -> SpinSolution | None:
+                      config: SolveSettings) -> SpinSolution | None:
     """The corrections δ of ``len(pure)`` keyframes from the pair measurements (module docstring).
     ``pure[k]``: keyframe k differs from k − 1 by a spin about the axis (the constant-rate prior holds
     there); ``frames``: their frame indices (the prior's time spacing); ``turned``: the tracker's
@@ -74,7 +83,7 @@ def _share_explained(delta: np.ndarray, pairs: list[Pair], tol_deg: float = 3.0)
 
 
 def _solve(n: int, pairs: list[tuple[int, int, float, float]], pure: list[bool], frames: list[int],
-           config: "SpinGraphConfig", start: np.ndarray | None = None, turned: np.ndarray | None = None
+           config: SolveSettings, start: np.ndarray | None = None, turned: np.ndarray | None = None
            ) -> np.ndarray:
     """Robust 1-D least squares for δ [n] (degrees): pair terms δ_j − δ_i = d_ij (graduated Cauchy),
     the constant-rate prior across pure-spin keyframes, the constant-correction prior elsewhere, δ_0 = 0;
