@@ -1,0 +1,5 @@
+"""gtr's Hydra configs. Importing the package registers the config groups' schemas (``conf.schemas``)."""
+
+from conf.schemas import register_schemas
+
+register_schemas()

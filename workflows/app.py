@@ -12,6 +12,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
+import conf  # noqa: F401  (registers the config groups' schemas with Hydra's ConfigStore)
 from gtr.errors import GtrError, storage_failure
 from workflows import pipeline
 from workflows.pipeline import run_pipeline

@@ -1,2 +1,6 @@
 # Loop closure and pose-graph optimisation off (the tracker's poses are final).
+defaults:
+  - schema
+  - _self_
+
 enabled: false

@@ -1,5 +1,6 @@
 # Detector-free dense matching only (the LoFTR role).
 defaults:
-  - auto
+  - schema
   - _self_
+
 mode: dense

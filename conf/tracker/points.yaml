@@ -1,5 +1,6 @@
 # Query-point tracking only (the TAP role): no dense matcher.
 defaults:
-  - auto
+  - schema
   - _self_
+
 mode: points

@@ -68,3 +68,61 @@ def test_spin_groups_compose_to_the_dataclass_defaults(spin, enabled):
                             OmegaConf.to_container(cfg.spin, resolve=True))
     assert config.spin.enabled is enabled
     assert dataclasses.asdict(config.spin) == dataclasses.asdict(dataclasses.replace(SpinGraphConfig(), enabled=enabled))
+
+
+def _compose(overrides: list[str]):
+    with initialize_config_module("conf", version_base=None):
+        return compose("config", overrides=["input=x", "output=y", *overrides])
+
+
+@pytest.mark.parametrize("override, complaint", [
+    ("tracker.low_textur_threshold=3", "low_textur_threshold"),   # a typo: no such key
+    ("spin.min_coverag=0.3", "min_coverag"),
+    ("tracker.low_texture_threshold=many", "low_texture_threshold"),  # a value of the wrong type
+    ("refine.coast_window=1.5", "coast_window"),
+])
+def test_a_key_no_schema_has_or_a_wrong_type_fails_to_compose(override, complaint):
+    from hydra.errors import ConfigCompositionException
+
+    with pytest.raises(ConfigCompositionException) as failure:
+        _compose([override])
+    assert complaint in str(failure.value) + str(failure.value.__cause__)
+
+
+def test_every_tracker_field_is_in_exactly_one_group():
+    import dataclasses
+
+    from conf.schemas import OWN_GROUPS, REFINE_KEYS, TRACKER_KEYS
+    from gtr.tracking.config import TrackerConfig
+
+    fields = [f.name for f in dataclasses.fields(TrackerConfig)]
+    assert sorted(TRACKER_KEYS + REFINE_KEYS + OWN_GROUPS) == sorted(fields)
+    assert not set(TRACKER_KEYS) & set(REFINE_KEYS)
+
+
+def test_every_key_the_readme_documents_for_a_group_is_in_it():
+    """The README's configuration table names each group's keys as `key` (default); every one must be a
+    key of the composed group (at any depth: `propagation.*`, `splat.*`), or the README promises a knob
+    that fails to compose (``pgo.consecutive_edges`` and ``pgo.closing_edge`` did before the schemas)."""
+    import re
+    from pathlib import Path
+
+    readme = (Path(__file__).parents[2] / "README.md").read_text()
+    table = readme.split("\n## Configuration", 1)[1].split("\n## ", 1)[0]
+    cfg = OmegaConf.to_container(_compose(["pgo=on"]), resolve=False)
+
+    def keys(node) -> set[str]:
+        found = set()
+        if isinstance(node, dict):
+            for key, value in node.items():
+                found |= {key} | keys(value)
+        return found
+
+    checked = 0
+    for group in ("tracker", "refine", "pgo", "spin"):
+        row = next(line for line in table.splitlines() if line.startswith(f"| `{group}="))
+        documented = set(re.findall(r"`([a-z_]+)` \(", row))
+        missing = documented - keys(cfg[group])
+        assert not missing, f"README documents {group}.{sorted(missing)}, not in conf"
+        checked += len(documented)
+    assert checked > 60

@@ -1,0 +1,69 @@
+"""The tracker's config groups as Hydra structured-config schemas, registered with the ConfigStore.
+
+The dataclasses (``TrackerConfig``, ``PGOConfig``, ``SpinGraphConfig``) are the one source of every
+default: each group's YAML option starts from its ``schema`` (``defaults: [schema, _self_]``) and sets only
+what makes it that option (``mode: dense``, ``enabled: true``). A key that no dataclass has, or a value
+of the wrong type, fails when the config is composed (``gtr ... tracker.low_textur_threshold=3`` is an
+error, not a silent no-op). ``TrackerConfig`` is split over two groups: ``refine`` holds the refinement's
+keys (``REFINE_KEYS``), ``tracker`` every other one but the ``pgo`` and ``spin`` groups' own.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+
+from hydra.core.config_store import ConfigStore
+
+from gtr.pgo.loop import PGOConfig
+from gtr.pgo.spin import SpinGraphConfig
+from gtr.tracking.config import TrackerConfig
+
+SCHEMA = "schema"  # the option name of every group's schema
+
+REFINE_KEYS = (
+    "voxel_m", "icp_distances_m", "icp_min_fitness", "icp_max_correction_deg", "icp_max_correction_m",
+    "photometric_points", "photometric_blur_px", "refine_iterations", "image_term_low_texture",
+    "static_appearance_tol", "spin_scan_deg", "spin_scan_step_deg", "spin_scan_min_gain", "spin_scan_min_distinct",
+    "spin_scan_min_samples", "spin_print_frames", "spin_print_static_tol", "spin_print_min_gain",
+    "spin_scan_gap_deg", "spin_scan_lookback", "spin_scan_static_exclusion_deg", "spin_scan_holds",
+    "verify_geometry", "verify_fitness_margin", "verify_rmse_ratio", "silhouette_margin",
+    "silhouette_tolerance_px", "geometric_sigma_m", "anchor_points_lost", "anchor_points", "lost_anchor",
+    "lost_observable_ratio", "lost_observable_ratio_translation", "coast_window", "coast_break_deg",
+    "refine_all_frames", "splat",
+)
+OWN_GROUPS = ("pgo", "spin")   # TrackerConfig fields that are config groups of their own
+TRACKER_KEYS = tuple(f.name for f in dataclasses.fields(TrackerConfig)
+                     if f.name not in REFINE_KEYS and f.name not in OWN_GROUPS)
+
+
+def schema_of(source: type, keys: typing.Iterable[str], name: str) -> type:
+    """A mutable dataclass ``name`` with the fields ``keys`` of the dataclass ``source``: the same types
+    and defaults (frozen sources, too: Hydra's overrides must be able to set them)."""
+    hints = typing.get_type_hints(source)
+    wanted = set(keys)
+    fields = []
+    for f in dataclasses.fields(source):
+        if f.name not in wanted:
+            continue
+        default = (dataclasses.field(default_factory=f.default_factory)
+                   if f.default_factory is not dataclasses.MISSING else dataclasses.field(default=f.default))
+        fields.append((f.name, hints[f.name], default))
+    missing = wanted - {f[0] for f in fields}
+    if missing:
+        raise ValueError(f"{source.__name__} has no field {sorted(missing)}")
+    return dataclasses.make_dataclass(name, fields)
+
+
+TrackerSchema = schema_of(TrackerConfig, TRACKER_KEYS, "TrackerSchema")
+RefineSchema = schema_of(TrackerConfig, REFINE_KEYS, "RefineSchema")
+PGOSchema = schema_of(PGOConfig, [f.name for f in dataclasses.fields(PGOConfig)], "PGOSchema")
+SpinSchema = schema_of(SpinGraphConfig, [f.name for f in dataclasses.fields(SpinGraphConfig)], "SpinSchema")
+
+
+def register_schemas() -> None:
+    """Store each group's schema as its ``schema`` option (idempotent)."""
+    store = ConfigStore.instance()
+    for group, schema in (("tracker", TrackerSchema), ("refine", RefineSchema), ("pgo", PGOSchema),
+                          ("spin", SpinSchema)):
+        store.store(group=group, name=SCHEMA, node=schema)
