@@ -1,6 +1,7 @@
-"""The tracker's config groups as Hydra structured-config schemas, registered with the ConfigStore.
+"""The config groups of the tracker and the reconstruction as Hydra structured-config schemas (ConfigStore).
 
-The dataclasses (``TrackerConfig``, ``PGOConfig``, ``SpinGraphConfig``) are the one source of every
+The dataclasses (``TrackerConfig``, ``PGOConfig``, ``SpinGraphConfig``; ``TsdfConfig``,
+``GaussianReconConfig``, ``TextureConfig`` for ``recon``) are the one source of every
 default: each group's YAML option starts from its ``schema`` (``defaults: [schema, _self_]``) and sets only
 what makes it that option (``mode: dense``, ``enabled: true``). A key that no dataclass has, or a value
 of the wrong type, fails when the config is composed (``gtr ... tracker.low_textur_threshold=3`` is an
@@ -17,6 +18,9 @@ from hydra.core.config_store import ConfigStore
 
 from gtr.pgo.loop import PGOConfig
 from gtr.pgo.spin import SpinGraphConfig
+from gtr.recon.gaussian_mesh import GaussianReconConfig
+from gtr.recon.texture import TextureConfig
+from gtr.recon.tsdf import TsdfConfig
 from gtr.tracking.config import TrackerConfig
 
 SCHEMA = "schema"  # the option name of every group's schema
@@ -61,9 +65,27 @@ PGOSchema = schema_of(PGOConfig, [f.name for f in dataclasses.fields(PGOConfig)]
 SpinSchema = schema_of(SpinGraphConfig, [f.name for f in dataclasses.fields(SpinGraphConfig)], "SpinSchema")
 
 
+def recon_schema(method: str, gaussians: bool, name: str) -> type:
+    """The ``recon`` group of one route: ``method``, the TSDF's keys (``TsdfConfig``) at the top,
+    ``gaussians`` (``GaussianReconConfig``, the 3DGS route only) and ``texture`` (``TextureConfig``)."""
+    tsdf = schema_of(TsdfConfig, [f.name for f in dataclasses.fields(TsdfConfig)], "Tsdf")
+    fields = [("method", str, dataclasses.field(default=method))]
+    fields += [(f.name, f.type, dataclasses.field(default=f.default)) for f in dataclasses.fields(tsdf)]
+    if gaussians:
+        fields.append(("gaussians", GaussianReconConfig, dataclasses.field(default_factory=GaussianReconConfig)))
+    fields.append(("texture", TextureConfig, dataclasses.field(default_factory=TextureConfig)))
+    return dataclasses.make_dataclass(name, fields)
+
+
+GaussianReconSchema = recon_schema("gs_tsdf", True, "GaussianReconSchema")
+KeyframeReconSchema = recon_schema("keyframe_tsdf", False, "KeyframeReconSchema")
+
+
 def register_schemas() -> None:
     """Store each group's schema as its ``schema`` option (idempotent)."""
     store = ConfigStore.instance()
     for group, schema in (("tracker", TrackerSchema), ("refine", RefineSchema), ("pgo", PGOSchema),
                           ("spin", SpinSchema)):
         store.store(group=group, name=SCHEMA, node=schema)
+    store.store(group="recon", name="gs_tsdf_schema", node=GaussianReconSchema)
+    store.store(group="recon", name="keyframe_tsdf_schema", node=KeyframeReconSchema)
