@@ -3,9 +3,9 @@
 The dataclasses (``TrackerConfig``, ``PGOConfig``, ``SpinGraphConfig``; ``TsdfConfig``,
 ``GaussianReconConfig``, ``TextureConfig`` for ``recon``) are the one source of every
 default: each group's YAML option starts from its ``schema`` (``defaults: [schema, _self_]``) and sets only
-what makes it that option (``mode: dense``, ``enabled: true``). A key that no dataclass has, or a value
-of the wrong type, fails when the config is composed (``gtr ... tracker.low_textur_threshold=3`` is an
-error, not a silent no-op). ``TrackerConfig`` is split over two groups: ``refine`` holds the refinement's
+what makes it that option (``mode: dense``, ``enabled: true``). Every field of the dataclasses can be set,
+and a value of the wrong type fails when the config is composed, as a key no dataclass has does.
+``TrackerConfig`` is split over two groups: ``refine`` holds the refinement's
 keys (``REFINE_KEYS``), ``tracker`` every other one but the ``pgo`` and ``spin`` groups' own.
 """
 
@@ -68,9 +68,9 @@ SpinSchema = schema_of(SpinGraphConfig, [f.name for f in dataclasses.fields(Spin
 def recon_schema(method: str, gaussians: bool, name: str) -> type:
     """The ``recon`` group of one route: ``method``, the TSDF's keys (``TsdfConfig``) at the top,
     ``gaussians`` (``GaussianReconConfig``, the 3DGS route only) and ``texture`` (``TextureConfig``)."""
-    tsdf = schema_of(TsdfConfig, [f.name for f in dataclasses.fields(TsdfConfig)], "Tsdf")
+    hints = typing.get_type_hints(TsdfConfig)
     fields = [("method", str, dataclasses.field(default=method))]
-    fields += [(f.name, f.type, dataclasses.field(default=f.default)) for f in dataclasses.fields(tsdf)]
+    fields += [(f.name, hints[f.name], dataclasses.field(default=f.default)) for f in dataclasses.fields(TsdfConfig)]
     if gaussians:
         fields.append(("gaussians", GaussianReconConfig, dataclasses.field(default_factory=GaussianReconConfig)))
     fields.append(("texture", TextureConfig, dataclasses.field(default_factory=TextureConfig)))
