@@ -1,4 +1,4 @@
-# gtr — main configuration. Every stage is a config group (DESIGN §4); see README "Configuration".
+# gtr — main configuration. Every swappable stage is a config group; see README "Configuration".
 defaults:
   - tracker: auto
   - refine: icp

@@ -28,7 +28,7 @@ import yaml
 from gtr.io.sequence import open_sequence
 from gtr.geometry import geodesic_deg
 from gtr.metrics.pose import align_first_frame, evaluate_poses
-from gtr.metrics.report import load_gt_mesh, model_points
+from gtr.metrics.evaluation import load_gt_mesh, model_points
 from gtr.synth.generate import SynthSpec, generate_sequence
 from gtr.synth.objects import PROCEDURAL_OBJECTS
 from gtr.tracking.odometry import OdometryBaseline

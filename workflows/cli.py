@@ -74,7 +74,7 @@ def _subcommand(argv: list[str]) -> int:
         out = generate_sequence(spec, args.out)
         print(f"wrote {spec.frames} frames of {spec.object} (noise={spec.noise}) to {out}")
     elif args.command == "eval":
-        from gtr.metrics.report import evaluate_run
+        from gtr.metrics.evaluation import evaluate_run
 
         metrics = evaluate_run(args.run_dir, args.sequence)
         print(json.dumps({k: v for k, v in metrics.items() if k != "per_frame"}, indent=2))

@@ -33,7 +33,7 @@ import numpy as np
 from gtr.geometry import invert_pose
 from gtr.io.sequence import Sequence, open_sequence
 from gtr.metrics.pose import evaluate_poses
-from gtr.metrics.report import load_gt_mesh, model_points
+from gtr.metrics.evaluation import load_gt_mesh, model_points
 from gtr.metrics.shape import evaluate_shape
 from gtr.recon.tsdf import TsdfConfig, fuse_tsdf
 from gtr.pgo.spin import optimise_spin_over, spin_view

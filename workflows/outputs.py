@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from gtr.metrics.report import write_pose_folder
+from gtr.metrics.evaluation import write_pose_folder
 from gtr.results import FLAG_NAMES, flag_names
 from storage.store import RunStore
 

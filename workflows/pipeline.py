@@ -21,7 +21,7 @@ from gtr.io.sequence import open_sequence
 from gtr.synth.generate import SynthSpec, generate_sequence
 from gtr.synth.trajectory import TurntableTrajectory
 from storage.store import RunStore
-from gtr.metrics.report import evaluate_run
+from gtr.metrics.evaluation import evaluate_run
 from workflows.ingest import first_mask_from_prompt, ingest_sequence
 from workflows.outputs import write_pose_outputs
 from workflows.reconstruct import reconstruct, write_report

@@ -44,7 +44,7 @@ def _keyframes(store: RunStore) -> list:
     return frames
 
 
-def fit_gaussians(store_path: str, ply_path: str, config: dict, progress: bool) -> dict:
+def gs_fit_stage(store_path: str, ply_path: str, config: dict, progress: bool) -> dict:
     """Fit Gaussians on every keyframe with its final pose -> ``gaussians.ply`` (object frame)."""
     store = RunStore.open(store_path, mode="r")
     gaussians = fit_keyframe_gaussians(_keyframes(store), store.K, GaussianReconConfig(**config), progress)
@@ -52,7 +52,7 @@ def fit_gaussians(store_path: str, ply_path: str, config: dict, progress: bool) 
     return {"gaussians": len(gaussians), "peak_rss_mb": _peak_rss_mb()}
 
 
-def render_views(store_path: str, ply_path: str, config: dict, progress: bool) -> dict:
+def gs_views_stage(store_path: str, ply_path: str, config: dict, progress: bool) -> dict:
     """Render RGB-D from the icosphere's vertices around the fitted model into the store (the views
     within ``max_view_gap_deg`` of an observed direction; each Gaussian from its front only)."""
     gaussians = read_gaussians_ply(ply_path)
@@ -67,7 +67,7 @@ def fuse_views(store_path: str, mesh_path: str, tsdf: dict) -> dict:
     """TSDF-fuse the stored virtual views -> ``mesh.ply`` (largest component, vertex colours)."""
     stored = RunStore.open(store_path, mode="r").views()
     if stored is None:
-        raise RuntimeError(f"{store_path}: no rendered views in the store; run the render_views stage first")
+        raise RuntimeError(f"{store_path}: no rendered views in the store; run the gs_views stage first")
     views, K = stored
     mesh = fuse_tsdf(views, K, TsdfConfig(**tsdf))
     mesh.export(mesh_path)
@@ -112,8 +112,8 @@ def reconstruct(store_path: Path, out_dir: Path, recon: dict, ray_cfg, progress:
         stages = [("recon", mesh_path, fuse_keyframes, (str(store_path), str(mesh_path), tsdf), light)]
     else:
         gs = dict(recon.get("gaussians") or {})
-        stages = [("gs_fit", ply_path, fit_gaussians, (str(store_path), str(ply_path), gs, progress), heavy),
-                  ("gs_views", None, render_views, (str(store_path), str(ply_path), gs, progress), heavy),
+        stages = [("gs_fit", ply_path, gs_fit_stage, (str(store_path), str(ply_path), gs, progress), heavy),
+                  ("gs_views", None, gs_views_stage, (str(store_path), str(ply_path), gs, progress), heavy),
                   ("recon", mesh_path, fuse_views, (str(store_path), str(mesh_path), tsdf), light)]
     if int(texture.get("size_px", 0)) > 0:
         stages.append(("texture", obj_path, texture_mesh,

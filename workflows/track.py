@@ -36,7 +36,7 @@ class TrackingActor:
     def run(self, progress: bool = True) -> dict:
         """Track every frame not yet tracked, then (``pgo.offline``) close the loops over the stored
         keyframes once; returns ``{"tracked": n, "resumed_at": i or None, "offline_pgo": info or None}``
-        (info: what :func:`close_loops_offline` returns)."""
+        (info: what :func:`offline_pgo_stage` returns)."""
         store = RunStore.open(self.store_path)
         settings = json.loads(json.dumps(dataclasses.asdict(self.config), default=str))
         settings["pgo"].pop("offline", None)  # the offline passes run after tracking: they re-track nothing
@@ -66,7 +66,7 @@ class TrackingActor:
                 _apply_corrections(store, store.n_frames - 1, corrected)
             summary.update(tracked=store.n_frames - start, resumed_at=start if start > 0 else None)
         if self.config.pgo.offline and not store.stage_done(OFFLINE_PGO_STAGE):
-            summary["offline_pgo"] = close_loops_offline(store, self.config)
+            summary["offline_pgo"] = offline_pgo_stage(store, self.config)
         summary["spin_graph"] = None
         if self.config.spin.enabled and not store.stage_done(SPIN_GRAPH_STAGE):
             summary["spin_graph"] = correct_spin_offline(store, self.config)
@@ -99,7 +99,7 @@ def correct_spin_offline(store: RunStore, config: TrackerConfig) -> dict:
     return info
 
 
-def close_loops_offline(store: RunStore, config: TrackerConfig) -> dict:
+def offline_pgo_stage(store: RunStore, config: TrackerConfig) -> dict:
     """Replay the stored keyframes through loop closure and the pose graph (``pgo.offline``), rewrite
     every frame's pose relative to its corrected keyframe, and mark the stage done; returns
     ``{"closures": loops closed (a closing edge may still fail verification), "keyframes_moved": n,

@@ -13,7 +13,7 @@ import yaml
 
 from gtr.geometry import canonical_first_pose, invert_pose
 from gtr.io.sequence import open_sequence
-from gtr.metrics.report import evaluate_run, write_pose_folder
+from gtr.metrics.evaluation import evaluate_run, write_pose_folder
 from storage.store import RunStore
 from workflows.ingest import ingest_sequence
 

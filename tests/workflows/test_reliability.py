@@ -223,7 +223,7 @@ def test_a_textured_gt_mesh_is_read_and_an_unreadable_one_is_one_warning(sequenc
 
     from gtr.geometry import canonical_first_pose, invert_pose
     from gtr.io.sequence import open_sequence
-    from gtr.metrics.report import evaluate_run, write_pose_folder
+    from gtr.metrics.evaluation import evaluate_run, write_pose_folder
 
     seq = open_sequence(sequence_copy)
     gt = seq.gt_poses()
