@@ -82,7 +82,7 @@ def _share_explained(delta: np.ndarray, pairs: list[Pair], tol_deg: float = 3.0)
     return float(np.mean([abs(wrap_deg(delta[j] - delta[i] - d)) <= tol_deg for i, j, d, _ in pairs]))
 
 
-def _solve(n: int, pairs: list[tuple[int, int, float, float]], pure: list[bool], frames: list[int],
+def _solve(n: int, pairs: list[Pair], pure: list[bool], frames: list[int],
            config: SolveSettings, start: np.ndarray | None = None, turned: np.ndarray | None = None
            ) -> np.ndarray:
     """Robust 1-D least squares for δ [n] (degrees): pair terms δ_j − δ_i = d_ij (graduated Cauchy),
@@ -103,12 +103,12 @@ def _solve(n: int, pairs: list[tuple[int, int, float, float]], pure: list[bool],
             rows_prior.append(row)
             # The turn, not the correction, keeps its rate: row · (ψ + δ) = 0 with ψ the estimated spin.
             rhs_prior.append(-float(row @ turned) if turned is not None else 0.0)
-        elif not pure[k] or not (k + 1 < n and pure[k + 1]) and not pure[k - 1]:
-            # Not a pure spin, or one no constant-rate row reaches (a lone spin step inside the tilt).
+        elif not pure[k] or not pure[k - 1]:
+            # Not a pure spin (the tilt), or a lone one no constant-rate row reaches (a spin-like step inside
+            # the tilt): no turn about the axis, as the tracker's coasting stop assumes.
             row = np.zeros(n)
             row[k - 1], row[k] = -1.0, 1.0
             rows_prior.append(row * config.hold_weight)
-            # Not a pure spin (the tilt): no turn about the axis, as the tracker's coasting stop assumes.
             rhs_prior.append(-float(row @ turned) * config.hold_weight if turned is not None else 0.0)
     anchor = np.zeros(n)
     anchor[0] = 100.0
