@@ -20,13 +20,14 @@ FLAG_ABSENT = 1024          # the object is not in view (too few masked depth pi
 FLAG_OCCLUDED = 2048        # an occluder hides more than ``occluded_share`` of the expected silhouette
 FLAG_SPIN_BLIND = 4096      # the last refinement's geometry could not see some rotation (a symmetric object's spin)
 FLAG_SILHOUETTE_OVERRULED = 8192  # the model left the given mask at the tracked pose; ICP from the prediction stayed in it
+FLAG_SPIN_SCANNED = 16384   # the spin scan answered: the blind rotation (a symmetric object's spin) measured from the print
 
 FLAG_NAMES = {FLAG_LOW_TEXTURE: "low_texture", FLAG_MASK_PROPAGATED: "mask_propagated",
               FLAG_RELOCALISED: "relocalised", FLAG_LOST: "lost", FLAG_ICP_REJECTED: "icp_rejected",
               FLAG_DENSE: "dense", FLAG_GS_REFINED: "gs_refined", FLAG_GS_REJECTED: "gs_rejected",
               FLAG_GEOMETRY_OVERRULED: "geometry_overruled", FLAG_COAST_STOPPED: "coast_stopped",
               FLAG_ABSENT: "absent", FLAG_OCCLUDED: "occluded", FLAG_SPIN_BLIND: "spin_blind",
-              FLAG_SILHOUETTE_OVERRULED: "silhouette_overruled"}
+              FLAG_SILHOUETTE_OVERRULED: "silhouette_overruled", FLAG_SPIN_SCANNED: "spin_scanned"}
 
 
 def flag_names(flags: int) -> list[str]:

@@ -13,7 +13,8 @@ from tqdm import tqdm
 
 from gtr.pgo.loop import reexpress_poses
 from gtr.pgo.spin import optimise_spin_over, spin_view
-from gtr.results import FLAG_ABSENT, FLAG_COAST_STOPPED, FLAG_LOST, FLAG_LOW_TEXTURE, FLAG_SPIN_BLIND
+from gtr.results import (FLAG_ABSENT, FLAG_COAST_STOPPED, FLAG_LOST, FLAG_LOW_TEXTURE, FLAG_SPIN_BLIND,
+                         FLAG_SPIN_SCANNED)
 from gtr.tracking.tracker import OnlineTracker, TrackerConfig
 from storage.store import RunStore, changed_keys
 
@@ -143,6 +144,7 @@ def restore_from_store(tracker: OnlineTracker, store: RunStore, start: int) -> N
     streak = 0  # lost frames ending at the last keyframe: their coasting velocity comes from the poses before
     while streak <= last and results[last - streak].flags & FLAG_LOST:
         streak += 1
+    scanned = next((back for back in range(streak - 1) if results[last - back].flags & FLAG_SPIN_SCANNED), None)
     first = max(last + 1 - streak - tracker.history_length, 0)
     absent = [i for i in range(first, last + 1) if results[i].flags & FLAG_ABSENT]
     if absent:  # the history restarted when the object came back
@@ -150,7 +152,7 @@ def restore_from_store(tracker: OnlineTracker, store: RunStore, start: int) -> N
     tracker.restore([(i, store.rgb(i), store.depth_m(i), results[i].mask, results[i].ob_in_cam) for i in keyframes],
                     [results[i].ob_in_cam for i in range(first, last + 1)], lost_streak=streak,
                     coast_stopped=bool(results[last].flags & FLAG_COAST_STOPPED),
-                    spin_blind=bool(results[last].flags & FLAG_SPIN_BLIND))
+                    spin_blind=bool(results[last].flags & FLAG_SPIN_BLIND), scanned_in_streak=scanned)
     for index in range(last + 1, start):  # replay the frames since the last keyframe
         replayed = tracker.step(store.rgb(index), store.depth_m(index), store.mask(index), index=index,
                                 occluder=store.occluder(index))

@@ -97,6 +97,8 @@ class TrackerConfig:
     coast_window: int = 25                  # ... unobservable: poses whose mean motion lost frames coast on
     coast_break_deg: float = 1.5            # ... a geometric correction above this outside the blind direction
                                             #     (the motion changed) stops the blind coasting (0 = never)
+    coast_rate_from_scans: bool = False     # ... a lost frame whose spin scan answered re-sets the coasting rate
+                                            #     from the last coast_window poses, that frame included
     relocalise_max_deviation_deg: float = 15.0
     refine_all_frames: bool = True          # ICP on every frame (the paper refines keyframes only)
     static_track_px: float = 1.0            # a track that moved less than this since its keyframe is "static"

@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from gtr.geometry import geodesic_deg, invert_pose, project, transform_points
 from gtr.lie import angle_about
-from gtr.results import FLAG_GS_REFINED, FLAG_GS_REJECTED, FLAG_ICP_REJECTED, FLAG_LOST
+from gtr.results import FLAG_GS_REFINED, FLAG_GS_REJECTED, FLAG_ICP_REJECTED, FLAG_LOST, FLAG_SPIN_SCANNED
 from gtr.tracking.direct import (GeometricTarget, PhotometricTarget, align, blind_rotation_axis, drop_static_samples,
                                  spin_scan, unobservable_anchor)
 from gtr.tracking.geometry3d import ObjectModel, associate, frame_cloud, geometric_complexity
@@ -91,6 +91,8 @@ class KeyframeRefinement:
                                                 cfg.spin_scan_step_deg, cfg.photometric_blur_px[-1], gain,
                                                 cfg.spin_scan_min_distinct, static,
                                                 cfg.spin_scan_static_exclusion_deg)
+                    if answer is not None:
+                        frame.flags |= FLAG_SPIN_SCANNED
                     if answer is not None and cfg.spin_scan_holds and blind is None:
                         # the align after it sees the static appearance again: the blind rotation stays
                         blind = unobservable_anchor(refined, geometric, cfg.anchor_points_lost,

@@ -31,7 +31,7 @@ from scipy.spatial.transform import Rotation
 
 from gtr.geometry import canonical_first_pose, invert_pose, is_rigid
 from gtr.results import (FLAG_COAST_STOPPED, FLAG_LOST, FLAG_LOW_TEXTURE, FLAG_MASK_PROPAGATED, FLAG_OCCLUDED,
-                         FLAG_RELOCALISED, FLAG_SPIN_BLIND, FrameResult)
+                         FLAG_RELOCALISED, FLAG_SPIN_BLIND, FLAG_SPIN_SCANNED, FrameResult)
 from gtr.tracking.features import (SiftDetector, appearance_complexity, corner_points, high_pass, informative_points,
                                    local_normalise, structure_tensors, to_gray)
 from gtr.tracking.direct import photometric_image, sample_target
@@ -207,6 +207,9 @@ class OnlineTracker(CorrespondenceTracking, Relocalisation, KeyframeRefinement, 
                 frame.flags |= FLAG_COAST_STOPPED
             elif self._coasting is None:  # the longer window of tracked frames sets the coasting velocity
                 self._coasting = mean_motion(self.history[:-1][-self.config.coast_window:])
+            elif self.config.coast_rate_from_scans and frame.flags & FLAG_SPIN_SCANNED:
+                # the scan measured the blind rotation: the window up to this frame is a longer baseline
+                self._coasting = mean_motion(self.history[-self.config.coast_window:])
         else:
             self._coasting, self._coast_broken = None, False
         self.history = self.history[-self.history_length:]
@@ -240,14 +243,16 @@ class OnlineTracker(CorrespondenceTracking, Relocalisation, KeyframeRefinement, 
 
     def restore(self, keyframes: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
                 recent_poses: list[np.ndarray], lost_streak: int = 0, coast_stopped: bool = False,
-                spin_blind: bool = True) -> None:
+                spin_blind: bool = True, scanned_in_streak: int | None = None) -> None:
         """Rebuild the state right after the last stored keyframe.
 
         ``keyframes``: ``(index, rgb, depth_m, mask, ob_in_cam)`` of every keyframe, in order;
         ``recent_poses``: the poses of the frames up to and including the last keyframe (the last
         ``history_length`` are kept); ``lost_streak``: how many of the last of them were lost frames (their
         coasting velocity is re-derived from the poses before them, so pass those too); ``coast_stopped``:
-        the last of them was flagged ``coast_stopped``; ``spin_blind``: it was flagged ``spin_blind``.
+        the last of them was flagged ``coast_stopped``; ``spin_blind``: it was flagged ``spin_blind``;
+        ``scanned_in_streak``: how many frames before the last the latest lost frame after the streak's first
+        flagged ``spin_scanned`` lies (0 = the last; with ``coast_rate_from_scans`` it re-set the rate).
         Then ``step`` the frames after the last keyframe again to reach the exact state of the run.
         """
         # The loop search starts afresh (its state is not stored): see the README's known limits.
@@ -261,6 +266,8 @@ class OnlineTracker(CorrespondenceTracking, Relocalisation, KeyframeRefinement, 
         before = recent[:len(recent) - lost_streak]
         if lost_streak and self.config.lost_anchor == "unobservable" and len(before) >= 2:
             self._coasting = mean_motion(before[-self.config.coast_window:])
+            if self.config.coast_rate_from_scans and scanned_in_streak is not None:
+                self._coasting = mean_motion(recent[:len(recent) - scanned_in_streak][-self.config.coast_window:])
             if coast_stopped:
                 self._coasting, self._coast_broken = (np.zeros(3), self._velocity(self.config.velocity_window)[1]), True
         self.frames_seen = keyframes[-1][0] + 1 if keyframes else 0

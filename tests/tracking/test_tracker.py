@@ -136,6 +136,39 @@ def test_a_restored_stopped_coast_predicts_no_rotation_and_the_recent_shift():
     assert abs(geodesic_deg(coasting.predict()[:3, :3], poses[-1][:3, :3]) - 4.0) < 1e-6
 
 
+def test_a_scanned_lost_frame_resets_the_coasting_rate_and_a_restore_agrees():
+    """Frame 1 under-turned (1° of a true 4°/frame) and set the coasting rate of the lost streak after it;
+    a lost frame whose spin scan answered (``spin_scanned``) at the true angle re-sets the rate from the
+    window up to it (``coast_rate_from_scans``) — 4°/frame, where the old rate predicts 1° — and a
+    restore inside the streak, told where that frame lies, predicts the same pose."""
+    from types import SimpleNamespace
+
+    from gtr.geometry import make_pose, rotation_about
+    from gtr.results import FLAG_SPIN_SCANNED
+
+    K = np.diag([500.0, 500.0, 1.0])
+
+    def pose(deg):
+        return make_pose(rotation_about([0, 1, 0], np.radians(deg)), np.array([0.0, 0.0, 0.5]))
+
+    def frame(flags):
+        return SimpleNamespace(flags=flags, blind_axis=np.array([0.0, 1.0, 0.0]), depth_m=None, mask=None)
+
+    angles = [0.0, 1.0, 2.0, 3.0, 4.0, 20.0, 24.0]   # frames 2-6 lost, frame 5 scanned (20° = 5 x 4°)
+    for from_scans, expected in ((True, 4.0), (False, 1.0)):
+        tracker = OnlineTracker(K, TrackerConfig(coast_rate_from_scans=from_scans))
+        tracker.history = [pose(0.0), pose(1.0)]
+        for i, angle in enumerate(angles[2:], start=2):
+            predicted = tracker.predict()
+            tracker._update_motion(frame(FLAG_LOST | (FLAG_SPIN_SCANNED if i == 5 else 0)), pose(angle), predicted,
+                                   False)
+        step = geodesic_deg(tracker.predict()[:3, :3], pose(angles[-1])[:3, :3])
+        assert abs(step - expected) < 1e-6, (from_scans, step)
+        restored = OnlineTracker(K, TrackerConfig(coast_rate_from_scans=from_scans))
+        restored.restore([], [pose(a) for a in angles], lost_streak=5, scanned_in_streak=1)
+        np.testing.assert_allclose(restored.predict(), tracker.predict(), atol=1e-12)
+
+
 def test_confidence_is_high_on_a_tracked_box(box_sequence):
     _, results = track(box_sequence)
     confidence = np.array([r.confidence for r in results])
