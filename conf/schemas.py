@@ -31,6 +31,7 @@ REFINE_KEYS = (
     "static_appearance_tol", "spin_scan_deg", "spin_scan_step_deg", "spin_scan_min_gain", "spin_scan_min_distinct",
     "spin_scan_min_samples", "spin_print_frames", "spin_print_static_tol", "spin_print_min_gain",
     "spin_scan_gap_deg", "spin_scan_lookback", "spin_scan_static_exclusion_deg", "spin_scan_holds",
+    "spin_scan_lost",
     "verify_geometry", "verify_fitness_margin", "verify_rmse_ratio", "silhouette_margin",
     "silhouette_tolerance_px", "geometric_sigma_m", "anchor_points_lost", "anchor_points", "lost_anchor",
     "lost_observable_ratio", "lost_observable_ratio_translation", "coast_window", "coast_break_deg",
