@@ -20,7 +20,6 @@ from gtr.errors import GtrError, Problem
 from gtr.io.sequence import open_sequence
 from gtr.synth.generate import SynthSpec, generate_sequence
 from gtr.synth.trajectory import TurntableTrajectory
-from storage.store import RunStore
 from gtr.metrics.evaluation import evaluate_run
 from workflows.ingest import first_mask_from_prompt, ingest_sequence
 from workflows.outputs import write_pose_outputs

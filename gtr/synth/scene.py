@@ -10,8 +10,6 @@ fingers, thumb) that sweeps twice across the object between it and the camera, c
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import trimesh
 
