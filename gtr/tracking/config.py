@@ -63,8 +63,9 @@ class TrackerConfig:
     spin_scan_static_exclusion_deg: float = 1.5  # ... ignores ± this about the angle where the frame's static
                                             #     appearance lines up with the compared keyframe's (0 = off)
     spin_scan_holds: bool = True            # ... an answer holds the blind rotation in the align after it
-    spin_scan_lost: bool = False            # ... also on textured lost frames (no correspondence answer) of a
-                                            #     symmetric object, not on low-texture frames only
+    spin_scan_lost: int = 5                 # ... also on textured lost frames (no correspondence answer) while
+                                            #     fewer than this many poses are known (no motion to coast on;
+                                            #     0 = low-texture frames only)
     verify_geometry: bool = True            # lost / re-localised poses must fit the model as well as ICP does
     verify_fitness_margin: float = 0.05     # ... ICP from the prediction wins by this much more fitness
     verify_rmse_ratio: float = 0.8          # ... or, at equal fitness, by this ratio of inlier RMSE

@@ -53,9 +53,9 @@ class KeyframeRefinement:
             photometric = drop_static_samples(photometric, frame.photo_image, cfg.static_appearance_tol)
         # Low texture on a symmetric object: its spin comes from a 1-D search over the samples that changed.
         scan_target = None
-        # A textured lost frame has no correspondence answer either: the print is the only evidence left
-        # of the blind rotation.
-        scanned = frame.low_texture or (cfg.spin_scan_lost and bool(frame.flags & FLAG_LOST))
+        # A textured lost frame has no correspondence answer either, and at the start (a short pose history)
+        # no motion to coast on: the print is the only evidence left of the blind rotation.
+        scanned = frame.low_texture or (bool(frame.flags & FLAG_LOST) and len(self.history) < cfg.spin_scan_lost)
         if scanned and cfg.spin_scan_deg > 0 and cfg.static_appearance_tol > 0:
             scan_target = drop_static_samples(keyframe.photometric, frame.photo_image, cfg.static_appearance_tol)
         corners = np.asarray(model.cloud.get_axis_aligned_bounding_box().get_box_points())
