@@ -265,9 +265,9 @@ class OnlineTracker(CorrespondenceTracking, Relocalisation, KeyframeRefinement, 
         self.history = recent[-self.history_length:]
         before = recent[:len(recent) - lost_streak]
         if lost_streak and self.config.lost_anchor == "unobservable" and len(before) >= 2:
+            if self.config.coast_rate_from_scans and scanned_in_streak is not None:  # that frame re-set the rate
+                before = recent[:len(recent) - scanned_in_streak]
             self._coasting = mean_motion(before[-self.config.coast_window:])
-            if self.config.coast_rate_from_scans and scanned_in_streak is not None:
-                self._coasting = mean_motion(recent[:len(recent) - scanned_in_streak][-self.config.coast_window:])
             if coast_stopped:
                 self._coasting, self._coast_broken = (np.zeros(3), self._velocity(self.config.velocity_window)[1]), True
         self.frames_seen = keyframes[-1][0] + 1 if keyframes else 0
