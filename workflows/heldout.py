@@ -36,7 +36,7 @@ from gtr.metrics.pose import evaluate_poses
 from gtr.metrics.evaluation import load_gt_mesh, model_points
 from gtr.metrics.shape import evaluate_shape
 from gtr.recon.tsdf import TsdfConfig, fuse_tsdf
-from gtr.pgo.spin import optimise_spin_over, spin_view
+from gtr.pgo.spin import optimise_spin_over, spin_unmeasured, spin_view
 from gtr.results import FLAG_LOST, FLAG_LOW_TEXTURE, FLAG_RELOCALISED
 from gtr.synth.generate import RENDERER_VERSION, SynthSpec, generate_sequence
 from gtr.synth.trajectory import TurntableTrajectory
@@ -144,7 +144,7 @@ def track_sequence(seq: Sequence, config: TrackerConfig, first_mask_only: bool =
     if corrected:
         poses = _reexpress(poses, keyframes, corrected)
     found = optimise_spin_over(  # the offline spin graph, as the tracking actor runs it after the last frame
-        keyframes, [bool(flags[i] & FLAG_LOW_TEXTURE) for i in keyframes],
+        keyframes, [spin_unmeasured(flags[i], config.spin) for i in keyframes],
         lambda i, low: spin_view(i, seq.rgb(i), seq.depth_m(i), masks[i], poses[i], low), seq.K, config.spin)
     if found.poses:
         poses = _reexpress(poses, keyframes, found.poses)

@@ -12,7 +12,7 @@ import numpy as np
 from tqdm import tqdm
 
 from gtr.pgo.loop import reexpress_poses
-from gtr.pgo.spin import optimise_spin_over, spin_view
+from gtr.pgo.spin import optimise_spin_over, spin_unmeasured, spin_view
 from gtr.results import (FLAG_ABSENT, FLAG_COAST_STOPPED, FLAG_LOST, FLAG_LOW_TEXTURE, FLAG_SPIN_BLIND,
                          FLAG_SPIN_SCANNED)
 from gtr.tracking.tracker import OnlineTracker, TrackerConfig
@@ -87,7 +87,7 @@ def correct_spin_offline(store: RunStore, config: TrackerConfig) -> dict:
     results = [store.result(i) for i in range(store.n_frames)]
     keyframes = [i for i in range(store.n_frames) if results[i].keyframe]
     found = optimise_spin_over(
-        keyframes, [bool(results[i].flags & FLAG_LOW_TEXTURE) for i in keyframes],
+        keyframes, [spin_unmeasured(results[i].flags, config.spin) for i in keyframes],
         lambda i, low: spin_view(i, store.rgb(i), store.depth_m(i), results[i].mask, results[i].ob_in_cam, low),
         store.K, config.spin)
     if found.poses:

@@ -31,6 +31,7 @@ from gtr.tracking.geometry3d import ObjectModel, frame_cloud
 from gtr.tracking.print_image import mask_box, static_background
 from gtr.pgo.spin_axis import axis_fit, perpendicular_basis, refine_axis, spin_about, wrap_deg
 from gtr.pgo.spin_solve import solve_corrections
+from gtr.results import FLAG_LOST, FLAG_LOW_TEXTURE
 
 
 @dataclass(frozen=True)
@@ -38,7 +39,9 @@ class SpinGraphConfig:
     """Settings of the offline spin graph (``spin=`` config group)."""
 
     enabled: bool = True              # the default since session 20 (spin=off turns it off)
-    min_low_texture: float = 0.5      # only where this share of keyframes was low-texture (the tracker had no points)
+    min_low_texture: float = 0.5      # only where this share of keyframes had no point answer for the spin:
+    lost_unmeasured: bool = True      # low texture, or (this on) lost — sensor noise makes SIFT find "texture" on a
+                                      # sparse print where no point is then followed (session 23)
     min_axis_fit: float = 0.95        # share of the mantle within 1.5 mm of the radius profile (0 = no check) ...
     axis_fit_sigmas: float = 3.0      # ... or within this many robust σ of its residuals, if wider (depth noise)
     axis_ratio: float = 0.02          # the fused model is axis-symmetric: its weakest rotation below this share
@@ -142,17 +145,24 @@ def symmetry_axis(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig
     return axis
 
 
+def spin_unmeasured(flags: int, config: SpinGraphConfig) -> bool:
+    """Whether the tracker had no point answer for a frame's spin (its ``gtr.results`` flags): the frame was
+    low-texture (dense matching), or lost when ``config.lost_unmeasured``."""
+    seen = FLAG_LOW_TEXTURE | (FLAG_LOST if config.lost_unmeasured else 0)
+    return bool(flags & seen)
+
+
 def declined_by_flags(low_texture: list[bool], config: SpinGraphConfig) -> str:
-    """Why the graph does nothing, from the keyframes' low-texture flags alone ("" when it may run): it is
-    off, too few keyframes, or the tracker followed points on most of them (its spin is measured already).
-    Callers check this before they read any keyframe's images."""
+    """Why the graph does nothing, from the keyframes' :func:`spin_unmeasured` flags alone ("" when it may
+    run): it is off, too few keyframes, or the tracker followed points on most of them (its spin is measured
+    already). Callers check this before they read any keyframe's images."""
     if not config.enabled:
         return "off"
     if len(low_texture) < config.min_measured:
         return f"{len(low_texture)} keyframes"
     textured = 1.0 - float(np.mean(low_texture))
     if 1.0 - textured < config.min_low_texture:
-        return f"textured ({textured:.0%} of the keyframes)"
+        return f"points followed ({textured:.0%} of the keyframes)"
     return ""
 
 

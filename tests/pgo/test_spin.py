@@ -70,7 +70,7 @@ def test_nothing_moves_when_the_tracker_saw_texture_or_the_graph_is_off(can_view
     views, seq = can_views
     textured = [SpinView(v.index, v.gray, v.depth_m, v.mask, v.ob_in_cam, low_texture=False) for v in views]
     declined = optimise_spin(textured, seq.K, ON)
-    assert declined.poses == {} and declined.declined.startswith("textured")
+    assert declined.poses == {} and declined.declined.startswith("points followed")
     assert optimise_spin(views, seq.K, SpinGraphConfig(enabled=False)).poses == {}
 
 
@@ -115,5 +115,18 @@ def test_what_the_flags_alone_decline_needs_no_image():
 
     assert declined_by_flags([True] * 10, SpinGraphConfig(enabled=False)) == "off"
     assert declined_by_flags([True, True], ON) == "2 keyframes"
-    assert declined_by_flags([False] * 7 + [True] * 3, ON) == "textured (70% of the keyframes)"
+    assert declined_by_flags([False] * 7 + [True] * 3, ON) == "points followed (70% of the keyframes)"
     assert declined_by_flags([False] * 4 + [True] * 6, ON) == ""
+
+
+def test_a_lost_keyframe_counts_as_one_whose_spin_no_point_measured():
+    """Sensor noise makes SIFT find "texture" on a sparse print where no point is then followed: those frames
+    are lost, and the graph counts them with the low-texture ones (session 23: a noisy development can went
+    17.0 → 4.5° once its graph ran); ``lost_unmeasured=false`` counts low texture alone."""
+    from gtr.pgo.spin import spin_unmeasured
+    from gtr.results import FLAG_LOST, FLAG_LOW_TEXTURE, FLAG_RELOCALISED
+
+    assert spin_unmeasured(FLAG_LOW_TEXTURE, ON) and spin_unmeasured(FLAG_LOST | FLAG_RELOCALISED, ON)
+    assert not spin_unmeasured(FLAG_RELOCALISED, ON)
+    assert not spin_unmeasured(FLAG_LOST, SpinGraphConfig(lost_unmeasured=False))
+    assert spin_unmeasured(FLAG_LOW_TEXTURE, SpinGraphConfig(lost_unmeasured=False))
