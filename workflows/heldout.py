@@ -37,7 +37,7 @@ from gtr.metrics.evaluation import load_gt_mesh, model_points
 from gtr.metrics.shape import evaluate_shape
 from gtr.recon.tsdf import TsdfConfig, fuse_tsdf
 from gtr.pgo.spin import optimise_spin_over, spin_unmeasured, spin_view
-from gtr.results import FLAG_LOST, FLAG_LOW_TEXTURE, FLAG_RELOCALISED
+from gtr.results import FLAG_LOST, FLAG_RELOCALISED
 from gtr.synth.generate import RENDERER_VERSION, SynthSpec, generate_sequence
 from gtr.synth.trajectory import TurntableTrajectory
 from gtr.tracking.odometry import IcpBaseline, OdometryBaseline

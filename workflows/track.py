@@ -13,7 +13,7 @@ from tqdm import tqdm
 
 from gtr.pgo.loop import reexpress_poses
 from gtr.pgo.spin import optimise_spin_over, spin_unmeasured, spin_view
-from gtr.results import (FLAG_ABSENT, FLAG_COAST_STOPPED, FLAG_LOST, FLAG_LOW_TEXTURE, FLAG_SPIN_BLIND,
+from gtr.results import (FLAG_ABSENT, FLAG_COAST_STOPPED, FLAG_LOST, FLAG_SPIN_BLIND,
                          FLAG_SPIN_SCANNED)
 from gtr.tracking.tracker import OnlineTracker, TrackerConfig
 from storage.store import RunStore, changed_keys
