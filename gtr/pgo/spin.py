@@ -152,28 +152,29 @@ def spin_unmeasured(flags: int, config: SpinGraphConfig) -> bool:
     return bool(flags & seen)
 
 
-def declined_by_flags(low_texture: list[bool], config: SpinGraphConfig) -> str:
+def declined_by_flags(unmeasured: list[bool], config: SpinGraphConfig) -> str:
     """Why the graph does nothing, from the keyframes' :func:`spin_unmeasured` flags alone ("" when it may
     run): it is off, too few keyframes, or the tracker followed points on most of them (its spin is measured
     already). Callers check this before they read any keyframe's images."""
     if not config.enabled:
         return "off"
-    if len(low_texture) < config.min_measured:
-        return f"{len(low_texture)} keyframes"
-    textured = 1.0 - float(np.mean(low_texture))
+    if len(unmeasured) < config.min_measured:
+        return f"{len(unmeasured)} keyframes"
+    textured = 1.0 - float(np.mean(unmeasured))
     if 1.0 - textured < config.min_low_texture:
         return f"points followed ({textured:.0%} of the keyframes)"
     return ""
 
 
-def optimise_spin_over(keyframes: list[int], low_texture: list[bool], view_of: Callable[[int, bool], SpinView],
+def optimise_spin_over(keyframes: list[int], unmeasured: list[bool], view_of: Callable[[int, bool], SpinView],
                        K: np.ndarray, config: SpinGraphConfig) -> SpinGraphResult:
-    """:func:`optimise_spin` over the keyframes (frame indices, their low-texture flags), reading each one's
-    view (``view_of(index, low_texture)``) only where the flags alone do not decline the graph."""
-    reason = declined_by_flags(low_texture, config)
+    """:func:`optimise_spin` over the keyframes (frame indices, and per keyframe :func:`spin_unmeasured` of its
+    flags), reading each one's view (``view_of(index, unmeasured)``) only where the flags alone do not decline
+    the graph."""
+    reason = declined_by_flags(unmeasured, config)
     if reason:
         return SpinGraphResult({}, {}, None, 0, 0, declined=reason)
-    return optimise_spin([view_of(i, low) for i, low in zip(keyframes, low_texture)], K, config)
+    return optimise_spin([view_of(i, low) for i, low in zip(keyframes, unmeasured)], K, config)
 
 
 def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig = SpinGraphConfig()
