@@ -46,7 +46,13 @@ class PoseVerification:
 
     def _icp_from_prediction(self, frame: TrackedFrame, predicted: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """(the frame's points, plain point-to-plane ICP of the model from the motion prediction), or None
-        when there is too little to align or the ICP pose is not rigid or not plausible."""
+        when there is too little to align or the ICP pose is not rigid or not plausible. Computed once per
+        frame: the geometry and the silhouette checks of one frame share it (same model, same prediction)."""
+        if frame.prediction_icp is None:
+            frame.prediction_icp = (self._plain_icp_from(frame, predicted),)
+        return frame.prediction_icp[0]
+
+    def _plain_icp_from(self, frame: TrackedFrame, predicted: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         points = self._cloud_points(frame)
         if points is None:
             return None
