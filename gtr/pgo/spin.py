@@ -42,9 +42,12 @@ class SpinGraphConfig:
     min_low_texture: float = 0.5      # only where this share of keyframes had no point answer for the spin:
     lost_unmeasured: bool = True      # low texture, or (this on) lost — sensor noise makes SIFT find "texture" on a
                                       # sparse print where no point is then followed (session 23)
-    min_axis_fit: float = 0.95        # share of the mantle within 1.5 mm of the radius profile (0 = no check) ...
-    axis_fit_sigmas: float = 3.0      # ... or within this many robust σ of its residuals, if wider (depth noise)
-    axis_ratio: float = 0.02          # the fused model is axis-symmetric: its weakest rotation below this share
+    min_axis_fit: float = 0.95        # median over keyframes of the share of their own mantle within 1.5 mm of
+                                      # the radius profile, in cells (0 = no check): a surface of revolution
+    axis_fit_views: int = 12          # keyframes it is measured on (spread over the sequence)
+    axis_fit_cell_m: float = 0.008    # cells: this along the axis ...
+    axis_fit_sector_deg: float = 20.0  # ... by this around it; a cell's median residual counts
+    axis_ratio: float = 0.03          # the fused model is axis-symmetric: its weakest rotation below this share
     voxel_m: float = 0.004            # fused model for the axis
     bin_deg: float = 1.0              # unwrapped strip: angle bins ...
     bin_m: float = 0.002              # ... and height bins
@@ -139,10 +142,32 @@ def symmetry_axis(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig
     if side.sum() < 100:
         return None
     axis = refine_axis(model.points[side], axis, config.bin_m)
-    if config.min_axis_fit > 0 and axis_fit(model.points[side], axis, config.bin_m,
-                                           noise_sigmas=config.axis_fit_sigmas) < config.min_axis_fit:
+    if config.min_axis_fit > 0 and surface_of_revolution_fit(views, K, axis, config) < config.min_axis_fit:
         return None  # not a surface of revolution (a nozzle, a hood, a handle): the strips would be skewed
     return axis
+
+
+def surface_of_revolution_fit(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
+                              config: SpinGraphConfig) -> float:
+    """Median over up to ``axis_fit_views`` keyframes of ``axis_fit`` on each keyframe's own mantle (2 mm
+    cloud, camera frame), about the axis carried there by its pose and re-fitted to that surface. One
+    view's surface carries no pose error, so neither a badly tracked turn (which smears the fused model)
+    nor depth noise changes it: only the shape does (dev cans and bottles 1.00, sprays 0.96–0.99, both
+    noise levels, session 24)."""
+    direction, point = axis_obj
+    fits = []
+    for view in views[::max(1, len(views) // config.axis_fit_views)]:
+        cloud = frame_cloud(view.depth_m, K, view.mask, 0.002)
+        points, normals = np.asarray(cloud.points), np.asarray(cloud.normals)
+        rotation, translation = view.ob_in_cam[:3, :3], view.ob_in_cam[:3, 3]
+        axis_cam = (rotation @ direction, rotation @ point + translation)
+        side = np.abs(normals @ axis_cam[0]) < 0.5
+        if side.sum() < 200:
+            continue
+        axis_cam = refine_axis(points[side], axis_cam, config.bin_m)
+        fits.append(axis_fit(points[side], axis_cam, config.bin_m, cell_m=config.axis_fit_cell_m,
+                             sector_deg=config.axis_fit_sector_deg))
+    return float(np.median(fits)) if fits else 0.0
 
 
 def spin_unmeasured(flags: int, config: SpinGraphConfig) -> bool:

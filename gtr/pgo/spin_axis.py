@@ -10,14 +10,28 @@ from gtr.geometry import make_pose, rotation_about
 
 
 def axis_fit(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: float, tol_m: float = 0.0015,
-             noise_sigmas: float = 0.0) -> float:
-    """Share of ``points`` within ``tol_m`` of the per-height median radius about ``axis`` — or, when
-    ``noise_sigmas`` > 0 and it is wider, within that many robust standard deviations of the residuals
-    (1.4826 × their median absolute value): depth noise spreads a true surface of revolution evenly, while a
-    nozzle or a handle is a minority far off the profile."""
-    residual = np.abs(radius_residual(points, axis, bin_m))
-    tolerance = max(tol_m, noise_sigmas * 1.4826 * float(np.median(residual))) if len(residual) else tol_m
-    return float(np.mean(residual < tolerance))
+             cell_m: float = 0.008, sector_deg: float = 20.0, min_count: int = 8) -> float:
+    """Share of ``points`` (counted in cells of ``cell_m`` along the axis × ``sector_deg`` around it, each
+    with at least ``min_count`` points) whose cell's median radius residual — radius minus the per-height
+    median radius (``bin_m`` bins) — is within ``tol_m``. Depth noise spreads single points but not a
+    cell's median (a noisy can fits like a clean one); a nozzle or a handle is a run of cells off the
+    profile."""
+    direction, centre = axis
+    residual = radius_residual(points, axis, bin_m)
+    e1, e2 = perpendicular_basis(direction)
+    rel = points - centre
+    height = rel @ direction
+    angle = np.degrees(np.arctan2(rel @ e2, rel @ e1)) % 360.0
+    n_sectors = int(np.ceil(360.0 / sector_deg))
+    cell = np.floor((height - height.min()) / cell_m).astype(np.int64) * n_sectors + (angle // sector_deg).astype(np.int64)
+    order = np.argsort(cell, kind="stable")
+    _, start, count = np.unique(cell[order], return_index=True, return_counts=True)
+    sorted_residual = residual[order]
+    full = count >= min_count
+    if not full.any():
+        return 0.0
+    median = np.array([np.median(sorted_residual[a:a + n]) for a, n in zip(start[full], count[full])])
+    return float(count[full][np.abs(median) <= tol_m].sum() / count[full].sum())
 
 
 def radius_residual(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: float) -> np.ndarray:

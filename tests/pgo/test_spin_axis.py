@@ -18,13 +18,18 @@ def _cylinder(rng: np.random.Generator, n: int, radius_m: float, noise_m: float)
 
 def test_depth_noise_does_not_make_a_can_look_like_a_spray_but_a_nozzle_still_does():
     rng = np.random.default_rng(0)
-    noisy_can = _cylinder(rng, 4000, 0.033, 0.0015)          # 1.5 mm radial noise (a fused noisy model)
-    assert axis_fit(noisy_can, AXIS, 0.002) < 0.8             # the fixed 1.5 mm tolerance calls it "not round"
-    assert axis_fit(noisy_can, AXIS, 0.002, noise_sigmas=3.0) > 0.98
-    clean = _cylinder(rng, 4000, 0.033, 0.0001)
-    assert axis_fit(clean, AXIS, 0.002, noise_sigmas=3.0) == axis_fit(clean, AXIS, 0.002)  # noise-free: 1.5 mm
-    # A nozzle: 10 % of the mantle's points 8 mm outside the radius on one side, on top of the noise.
+    # A view's 2 mm mantle cloud with 2 mm radial noise: most single points lie over 1.5 mm off the profile.
+    noisy_can = _cylinder(rng, 8000, 0.033, 0.002)
+    assert axis_fit(noisy_can, AXIS, 0.002) > 0.98
+    assert axis_fit(_cylinder(rng, 8000, 0.033, 0.0001), AXIS, 0.002) > 0.99
+    # A nozzle: the mantle 5 mm out over a 40° sector of the top 3 cm, on top of the noise (~3 % of it).
     nozzle = noisy_can.copy()
-    side = rng.choice(len(nozzle), 400, replace=False)
-    nozzle[side, 0] += 0.008 * np.sign(nozzle[side, 0])
-    assert axis_fit(nozzle, AXIS, 0.002, noise_sigmas=3.0) < 0.95
+    angle = np.degrees(np.arctan2(nozzle[:, 1], nozzle[:, 0]))
+    out = (np.abs(angle) < 20.0) & (nozzle[:, 2] > 0.09)
+    nozzle[out, :2] *= (1.0 + 0.005 / 0.033)
+    assert 0.9 < axis_fit(nozzle, AXIS, 0.002) < 0.98
+    # The same share of points thrown off at random (flying pixels) is not a shape: cells' medians hold.
+    scattered = noisy_can.copy()
+    pick = rng.choice(len(scattered), int(out.sum()), replace=False)
+    scattered[pick, :2] *= (1.0 + 0.005 / 0.033)
+    assert axis_fit(scattered, AXIS, 0.002) > 0.98
