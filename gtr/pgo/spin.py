@@ -164,7 +164,7 @@ def surface_of_revolution_fit(views: list[SpinView], K: np.ndarray, axis_obj: tu
         side = np.abs(normals @ axis_cam[0]) < 0.5
         if side.sum() < 200:
             continue
-        axis_cam = refine_axis(points[side], axis_cam, config.bin_m)
+        axis_cam = refine_axis(points[side][::4], axis_cam, config.bin_m)  # every 4th point: 4x faster, same fit
         fits.append(axis_fit(points[side], axis_cam, config.bin_m, cell_m=config.axis_fit_cell_m,
                              sector_deg=config.axis_fit_sector_deg))
     return float(np.median(fits)) if fits else 0.0
@@ -212,14 +212,14 @@ def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig 
     axis = symmetry_axis(views, K, config)
     if axis is None:
         return SpinGraphResult({}, {}, None, 0, 0, declined="not a surface of revolution")
-    strips = _strips(views, K, axis, config)
+    about, off_axis = _spin_table(views, axis[0])
+    strips = _strips(views, K, axis, off_axis, config)
     measured = [i for i, s in enumerate(strips) if s is not None]
     if config.static_template and len(measured) >= config.min_background_views:
         _remove_static_template(strips, measured, views, axis, config)
     if len(measured) < config.min_measured:
         return SpinGraphResult({}, {}, axis, len(measured), 0, declined=f"{len(measured)} print strips")
-    static = {(i, j): -_relative_spin(views[i].ob_in_cam, views[j].ob_in_cam, axis[0])[0]
-              for a, i in enumerate(measured) for j in measured[a + 1:]}
+    static = {(i, j): -float(about[i, j]) for a, i in enumerate(measured) for j in measured[a + 1:]}
     pairs = _pair_measurements(strips, measured, static, config)
     if not pairs:
         return SpinGraphResult({}, {}, axis, len(measured), 0, declined="no pair of strips matched")
@@ -261,23 +261,29 @@ def _relative_spin(pose_a: np.ndarray, pose_b: np.ndarray, direction: np.ndarray
     return float(np.degrees(about)), float(np.degrees(np.linalg.norm(rotvec - about * direction)))
 
 
-def _pure_spin(pose_a: np.ndarray, pose_b: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray], tol_deg: float
-               ) -> bool:
-    """True when ``pose_b`` differs from ``pose_a`` by a rotation about the object axis (off-axis part
-    under ``tol_deg``): the camera then sees the same surface geometry at every pixel."""
-    return _relative_spin(pose_a, pose_b, axis_obj[0])[1] <= tol_deg
+def _spin_table(views: list[SpinView], direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_relative_spin` from every keyframe i to every keyframe j at once: [n, n] degrees about the
+    object axis ``direction`` (signed) and [n, n] degrees off it. Where the off-axis part is under
+    ``pure_spin_deg`` the pair differs by a pure spin: the camera sees the same surface geometry at every
+    pixel."""
+    n = len(views)
+    relative = np.stack([a.ob_in_cam[:3, :3].T @ b.ob_in_cam[:3, :3] for a in views for b in views])
+    rotvec = Rotation.from_matrix(relative).as_rotvec()
+    about = rotvec @ direction
+    off_axis = np.linalg.norm(rotvec - about[:, None] * direction, axis=1)
+    return np.degrees(about).reshape(n, n), np.degrees(off_axis).reshape(n, n)
 
 
 def _turning(pose_a: np.ndarray, pose_b: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray], tol_deg: float,
              max_share: float) -> bool:
-    """A pure spin (:func:`_pure_spin`) whose off-axis part is also at most ``max_share`` of the turn about
-    the axis: where a turntable stops and the tilt begins, the first tilt steps are small enough to pass
-    ``tol_deg`` but are not a turn."""
+    """A pure spin (off-axis part under ``tol_deg``, see :func:`_spin_table`) whose off-axis part is also
+    at most ``max_share`` of the turn about the axis: where a turntable stops and the tilt begins, the first
+    tilt steps are small enough to pass ``tol_deg`` but are not a turn."""
     about, off_axis = _relative_spin(pose_a, pose_b, axis_obj[0])
     return off_axis <= tol_deg and off_axis <= max_share * abs(about)
 
 
-def _strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
+def _strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray], off_axis: np.ndarray,
             config: SpinGraphConfig) -> list[_Strip | None]:
     direction, point = axis_obj
     e1, e2 = perpendicular_basis(direction)
@@ -294,7 +300,7 @@ def _strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np
     n_t = int(round(360.0 / config.bin_deg))
     strips: list[_Strip | None] = []
     for k, view in enumerate(views):
-        printed = _print_image(views, k, K, axis_obj, config)
+        printed = _print_image(views, k, K, axis_obj, off_axis[k], config)
         if printed is None:
             strips.append(None)
             continue
@@ -375,12 +381,12 @@ def _masked_points(view: SpinView, K: np.ndarray, erode_px: int) -> tuple[np.nda
 
 
 def _print_image(views: list[SpinView], k: int, K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
-                 config: SpinGraphConfig) -> np.ndarray | None:
+                 off_axis_deg: np.ndarray, config: SpinGraphConfig) -> np.ndarray | None:
     """Keyframe ``k``'s grey image divided by the median of up to ``background_views`` keyframes that
-    differ from it by a pure spin (spread over the sequence), locally normalised; None with too few."""
+    differ from it by a pure spin (``off_axis_deg`` [n]: each keyframe's rotation from it, off the axis,
+    under ``pure_spin_deg``; spread over the sequence), locally normalised; None with too few."""
     view = views[k]
-    partners = [j for j in range(len(views))
-                if j != k and _pure_spin(view.ob_in_cam, views[j].ob_in_cam, axis_obj, config.pure_spin_deg)]
+    partners = [j for j in range(len(views)) if j != k and off_axis_deg[j] <= config.pure_spin_deg]
     if len(partners) < config.min_background_views:
         return None
     if len(partners) > config.background_views:
