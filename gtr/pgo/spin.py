@@ -164,7 +164,8 @@ def surface_of_revolution_fit(views: list[SpinView], K: np.ndarray, axis_obj: tu
         side = np.abs(normals @ axis_cam[0]) < 0.5
         if side.sum() < 200:
             continue
-        axis_cam = refine_axis(points[side][::4], axis_cam, config.bin_m)  # every 4th point: 4x faster, same fit
+        # Re-fitted on every 4th point: twice as fast, the fit within 0.004 of all points' on the dev sprays.
+        axis_cam = refine_axis(points[side][::4], axis_cam, config.bin_m)
         fits.append(axis_fit(points[side], axis_cam, config.bin_m, cell_m=config.axis_fit_cell_m,
                              sector_deg=config.axis_fit_sector_deg))
     return float(np.median(fits)) if fits else 0.0

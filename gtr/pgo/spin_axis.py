@@ -23,7 +23,8 @@ def axis_fit(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: flo
     height = rel @ direction
     angle = np.degrees(np.arctan2(rel @ e2, rel @ e1)) % 360.0
     n_sectors = int(np.ceil(360.0 / sector_deg))
-    cell = np.floor((height - height.min()) / cell_m).astype(np.int64) * n_sectors + (angle // sector_deg).astype(np.int64)
+    row = np.floor((height - height.min()) / cell_m).astype(np.int64)
+    cell = row * n_sectors + (angle // sector_deg).astype(np.int64)
     order = np.argsort(cell, kind="stable")
     _, start, count = np.unique(cell[order], return_index=True, return_counts=True)
     sorted_residual = residual[order]
