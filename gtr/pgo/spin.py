@@ -217,20 +217,19 @@ def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig 
     strips = _strips(views, K, axis, off_axis, config)
     measured = [i for i, s in enumerate(strips) if s is not None]
     if config.static_template and len(measured) >= config.min_background_views:
-        _remove_static_template(strips, measured, views, axis, config)
+        _remove_static_template(strips, measured, about, config)
     if len(measured) < config.min_measured:
         return SpinGraphResult({}, {}, axis, len(measured), 0, declined=f"{len(measured)} print strips")
     static = {(i, j): -float(about[i, j]) for a, i in enumerate(measured) for j in measured[a + 1:]}
     pairs = _pair_measurements(strips, measured, static, config)
     if not pairs:
         return SpinGraphResult({}, {}, axis, len(measured), 0, declined="no pair of strips matched")
-    pure = [False] + [_turning(views[k - 1].ob_in_cam, views[k].ob_in_cam, axis, config.pure_spin_deg,
-                               config.max_off_axis_share) for k in range(1, len(views))]
+    pure = [False] + [_turning(about[k - 1, k], off_axis[k - 1, k], config.pure_spin_deg, config.max_off_axis_share)
+                      for k in range(1, len(views))]
     frames = [v.index for v in views]
     turned = None
     if config.rate_of == "turn":
-        steps = [_relative_spin(a.ob_in_cam, b.ob_in_cam, axis[0])[0] for a, b in zip(views[:-1], views[1:])]
-        turned = np.concatenate([[0.0], np.cumsum(steps)])
+        turned = np.concatenate([[0.0], np.cumsum([about[k - 1, k] for k in range(1, len(views))])])
     found = solve_corrections(pairs, pure, frames, turned, config)
     if found is None:
         return SpinGraphResult({}, {}, axis, len(measured), 0, declined="no near pair of strips matched")
@@ -254,17 +253,9 @@ class _Strip:
     valid: np.ndarray    # [n_h, n_theta] float32 0/1
 
 
-def _relative_spin(pose_a: np.ndarray, pose_b: np.ndarray, direction: np.ndarray) -> tuple[float, float]:
-    """The rotation from ``pose_a`` to ``pose_b`` (object frame, R_a⁻¹ R_b) as (degrees about the object
-    axis ``direction``, signed; degrees off it)."""
-    rotvec = Rotation.from_matrix(pose_a[:3, :3].T @ pose_b[:3, :3]).as_rotvec()
-    about = float(rotvec @ direction)
-    return float(np.degrees(about)), float(np.degrees(np.linalg.norm(rotvec - about * direction)))
-
-
 def _spin_table(views: list[SpinView], direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_relative_spin` from every keyframe i to every keyframe j at once: [n, n] degrees about the
-    object axis ``direction`` (signed) and [n, n] degrees off it. Where the off-axis part is under
+    """The rotation from every keyframe i to every keyframe j (object frame, R_i⁻¹ R_j): [n, n] degrees about
+    the object axis ``direction`` (signed) and [n, n] degrees off it. Where the off-axis part is under
     ``pure_spin_deg`` the pair differs by a pure spin: the camera sees the same surface geometry at every
     pixel."""
     n = len(views)
@@ -275,13 +266,12 @@ def _spin_table(views: list[SpinView], direction: np.ndarray) -> tuple[np.ndarra
     return np.degrees(about).reshape(n, n), np.degrees(off_axis).reshape(n, n)
 
 
-def _turning(pose_a: np.ndarray, pose_b: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray], tol_deg: float,
-             max_share: float) -> bool:
-    """A pure spin (off-axis part under ``tol_deg``, see :func:`_spin_table`) whose off-axis part is also
-    at most ``max_share`` of the turn about the axis: where a turntable stops and the tilt begins, the first
-    tilt steps are small enough to pass ``tol_deg`` but are not a turn."""
-    about, off_axis = _relative_spin(pose_a, pose_b, axis_obj[0])
-    return off_axis <= tol_deg and off_axis <= max_share * abs(about)
+def _turning(about_deg: float, off_axis_deg: float, tol_deg: float, max_share: float) -> bool:
+    """A step between keyframes (its rotation about the axis and off it, :func:`_spin_table`) that is a pure
+    spin (off-axis part under ``tol_deg``) whose off-axis part is also at most ``max_share`` of the turn:
+    where a turntable stops and the tilt begins, the first tilt steps are small enough to pass ``tol_deg``
+    but are not a turn."""
+    return off_axis_deg <= tol_deg and off_axis_deg <= max_share * abs(about_deg)
 
 
 def _strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray], off_axis: np.ndarray,
@@ -350,15 +340,15 @@ def _roll_all(grid: np.ndarray, reach: int) -> np.ndarray:
     return np.logical_and.reduce([np.roll(grid, shift, axis=1) for shift in range(-reach, reach + 1)])
 
 
-def _remove_static_template(strips: list[_Strip | None], measured: list[int], views: list[SpinView],
-                            axis_obj: tuple[np.ndarray, np.ndarray], config: SpinGraphConfig) -> None:
+def _remove_static_template(strips: list[_Strip | None], measured: list[int], about: np.ndarray,
+                            config: SpinGraphConfig) -> None:
     """Subtract, in place, what the strips share at the same angle *seen from the camera*: appearance
     fixed to the camera (residual shading, highlights, a busy print's median) sits at a fixed camera
     angle, so the per-bin median of the strips turned back by the keyframes' estimated spin is that
-    residue, while the print, spread over the turn, averages out."""
+    residue, while the print, spread over the turn, averages out. ``about``: :func:`_spin_table`'s turns."""
     turned = [0.0]
     for a, b in zip(measured[:-1], measured[1:]):
-        turned.append(turned[-1] + _relative_spin(views[a].ob_in_cam, views[b].ob_in_cam, axis_obj[0])[0])
+        turned.append(turned[-1] + float(about[a, b]))
     shifts = [-int(round(t / config.bin_deg)) for t in turned]   # object angle → camera angle
     values = np.stack([np.roll(strips[k].values, sh, axis=1) for k, sh in zip(measured, shifts)])
     valid = np.stack([np.roll(strips[k].valid, sh, axis=1) for k, sh in zip(measured, shifts)]) > 0
