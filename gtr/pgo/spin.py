@@ -44,7 +44,7 @@ class SpinGraphConfig:
                                       # sparse print where no point is then followed (session 23)
     min_axis_fit: float = 0.95        # median over keyframes of the share of their own mantle within 1.5 mm of
                                       # the radius profile, in cells (0 = no check): a surface of revolution
-    axis_fit_views: int = 12          # keyframes it is measured on (spread over the sequence)
+    axis_fit_views: int = 12          # at least this many keyframes it is measured on (every n // this-th)
     axis_fit_cell_m: float = 0.008    # cells: this along the axis ...
     axis_fit_sector_deg: float = 20.0  # ... by this around it; a cell's median residual counts
     axis_ratio: float = 0.03          # the fused model is axis-symmetric: its weakest rotation below this share
@@ -149,11 +149,11 @@ def symmetry_axis(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig
 
 def surface_of_revolution_fit(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
                               config: SpinGraphConfig) -> float:
-    """Median over up to ``axis_fit_views`` keyframes of ``axis_fit`` on each keyframe's own mantle (2 mm
-    cloud, camera frame), about the axis carried there by its pose and re-fitted to that surface. One
-    view's surface carries no pose error, so neither a badly tracked turn (which smears the fused model)
-    nor depth noise changes it: only the shape does (dev cans and bottles 1.00, sprays 0.96–0.99, both
-    noise levels, session 24)."""
+    """Median over every (n // ``axis_fit_views``)-th keyframe (12–23 of them at the default; all when fewer)
+    of ``axis_fit`` on each keyframe's own mantle (2 mm cloud, camera frame), about the axis carried there
+    by its pose and re-fitted to that surface. One view's surface carries no pose error, so neither a badly
+    tracked turn (which smears the fused model) nor depth noise changes it: only the shape does (dev cans
+    and bottles 1.00, sprays 0.96–0.99, both noise levels, session 24)."""
     direction, point = axis_obj
     fits = []
     for view in views[::max(1, len(views) // config.axis_fit_views)]:
