@@ -26,9 +26,7 @@ import torch
 from torch import nn
 
 from gtr.lie import so3_exp_torch
-
-KERNELS = ("huber", "cauchy", "none")
-
+from gtr.lm import KERNELS, Linearisation, levenberg_marquardt, robust_cost, robust_weights
 
 @dataclass
 class EdgeMatches:
@@ -93,7 +91,7 @@ class PGOResult:
     poses: np.ndarray          # [N, 4, 4] optimised object-in-camera poses (node 0 unchanged)
     initial_rmse_px: float     # robust-free RMS reprojection error before and after
     final_rmse_px: float
-    iterations: int
+    iterations: int            # accepted Levenberg–Marquardt steps, all kernel thresholds together
     seconds: float
     edge_median_px: np.ndarray  # [E] median reprojection error per edge after optimisation
     edges_kept: np.ndarray      # [E] bool: edges that passed the loop verification
@@ -149,29 +147,6 @@ class ReprojectionGraph(nn.Module):
         return out
 
 
-def robust_weights(norms: torch.Tensor, kernel: str, delta_px: float) -> torch.Tensor:
-    """IRLS weights ρ'(r²) of per-correspondence residual norms [M] (pixels)."""
-    if kernel == "huber":
-        return torch.where(norms <= delta_px, torch.ones_like(norms), delta_px / norms.clamp_min(1e-12))
-    if kernel == "cauchy":
-        return 1.0 / (1.0 + (norms / delta_px) ** 2)
-    if kernel == "none":
-        return torch.ones_like(norms)
-    raise ValueError(f"kernel must be one of {KERNELS}. Got {kernel!r}")
-
-
-def robust_cost(norms: torch.Tensor, kernel: str, delta_px: float) -> float:
-    """Σ ρ(r²) with ρ the kernel (Huber, Cauchy or plain squares), pixels²."""
-    r2 = norms ** 2
-    if kernel == "huber":
-        cost = torch.where(norms <= delta_px, r2, 2 * delta_px * norms - delta_px ** 2)
-    elif kernel == "cauchy":
-        cost = delta_px ** 2 * torch.log1p(r2 / delta_px ** 2)
-    else:
-        cost = r2
-    return float(cost.sum())
-
-
 def correspondence_jacobians(graph: ReprojectionGraph) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(residuals [M, 2], J_i [M, 2, 6], J_j [M, 2, 6]) at the current tangent = 0 (analytic).
 
@@ -219,52 +194,43 @@ def _normal_equations(graph: ReprojectionGraph, kernel: str, delta_px: float
     return hessian, gradient.reshape(-1), robust_cost(norms, kernel, delta_px)
 
 
-def _fold(graph: ReprojectionGraph, step: torch.Tensor) -> None:
-    """Apply a tangent step [N, 6] to the base poses (re-linearise at the new estimate)."""
-    with torch.no_grad():
-        graph.tangent.copy_(step)
-        rotation, translation = graph.node_matrices()
-        graph.base[:, :3, :3] = rotation
-        graph.base[:, :3, 3] = translation
-        graph.tangent.zero_()
+def _retract(base: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+    """The poses [N, 4, 4] after the tangent step [(N − 1) · 6] on every node but the gauge node 0:
+    T_k ← T_k · [R(ω_k) | τ_k] (object frame)."""
+    tangent = torch.cat([torch.zeros(6, dtype=step.dtype), step]).reshape(-1, 6)
+    moved = base.clone()
+    moved[:, :3, :3] = base[:, :3, :3] @ so3_exp_torch(tangent[:, :3])
+    moved[:, :3, 3] = (base[:, :3, :3] @ tangent[:, 3:, None])[..., 0] + base[:, :3, 3]
+    return moved
 
 
 def solve_block_sparse(graph: ReprojectionGraph, kernel: str, deltas_px: tuple[float, ...], iterations: int,
                        min_improvement: float) -> int:
     """Levenberg–Marquardt on the graph, node 0 held as the gauge, with a graduated robust kernel:
     the threshold walks down ``deltas_px`` (wide first, so a loop-closing edge with a large initial error
-    is not mistaken for an outlier; narrow last, so a wrong edge is). Returns the iterations run."""
+    is not mistaken for an outlier; narrow last, so a wrong edge is). At each threshold up to
+    ``iterations`` accepted steps, until one improves the cost by less than ``min_improvement`` (relative)
+    or six tries in a row fail. Returns the accepted steps."""
     total = 0
     damping = 1e-4
-    n = graph.base.shape[0]
+
+    def at(base: torch.Tensor) -> ReprojectionGraph:
+        graph.base.copy_(base)
+        return graph
+
     for delta in deltas_px:
+        def linearise(base: torch.Tensor) -> Linearisation:
+            hessian, gradient, cost = _normal_equations(at(base), kernel, delta)
+            return Linearisation(hessian[6:, 6:], gradient[6:], cost)
+
         with torch.no_grad():
-            hessian, gradient, cost = _normal_equations(graph, kernel, delta)
-        for _ in range(iterations):
-            total += 1
-            free_h, free_g = hessian[6:, 6:], gradient[6:]
-            accepted = False
-            for _ in range(6):
-                lhs = free_h + damping * torch.diag(torch.diagonal(free_h).clamp_min(1e-9))
-                step = torch.zeros(n, 6, dtype=gradient.dtype)
-                step[1:] = -torch.linalg.solve(lhs, free_g).reshape(n - 1, 6)
-                saved = graph.base.clone()
-                _fold(graph, step)
-                with torch.no_grad():
-                    new_cost = robust_cost(graph().norm(dim=1), kernel, delta)
-                if new_cost < cost:
-                    accepted = True
-                    break
-                graph.base.copy_(saved)
-                damping *= 10.0
-            if not accepted:
-                break
-            damping = max(damping / 10.0, 1e-9)
-            improvement = (cost - new_cost) / max(cost, 1e-12)
-            with torch.no_grad():
-                hessian, gradient, cost = _normal_equations(graph, kernel, delta)
-            if improvement < min_improvement:
-                break
+            result = levenberg_marquardt(
+                graph.base.clone(), linearise, _retract,
+                cost=lambda base: robust_cost(at(base)().norm(dim=1), kernel, delta),
+                converged=lambda _step, before, after: (before - after) / max(before, 1e-12) < min_improvement,
+                damping=damping, min_damping=1e-9, max_steps=iterations, max_rejections=6)
+            graph.base.copy_(result.state)
+        damping, total = result.damping, total + result.steps
     return total
 
 

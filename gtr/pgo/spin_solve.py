@@ -16,6 +16,7 @@ from typing import Protocol
 
 import numpy as np
 
+from gtr.lm import robust_weights
 from gtr.pgo.spin_axis import wrap_deg
 
 Pair = tuple[int, int, float, float]   # (i, j, δ_j − δ_i in degrees, weight)
@@ -118,7 +119,7 @@ def _solve(n: int, pairs: list[Pair], pure: list[bool], frames: list[int],
     for scale in config.kernel_deg if start is None else config.kernel_deg[-2:]:
         for _ in range(5):
             residual = wrap_deg(delta[j_idx] - delta[i_idx] - measured)
-            weight = base_weight / (1.0 + (residual / scale) ** 2)
+            weight = base_weight * robust_weights(np.abs(residual), "cauchy", scale)
             rows = np.zeros((len(pairs), n))
             rows[np.arange(len(pairs)), j_idx] = 1.0
             rows[np.arange(len(pairs)), i_idx] = -1.0

@@ -24,6 +24,9 @@ import numpy as np
 
 from gtr.geometry import invert_pose, transform_points
 from gtr.lie import decoupled_exp, decoupled_log, skew
+from gtr.lm import Linearisation, levenberg_marquardt, robust_weights
+
+HUBER_K = 1.345  # Huber threshold in robust σ (95 % efficiency under Gaussian noise)
 
 
 @dataclass
@@ -306,11 +309,6 @@ def _tangent_from(start: np.ndarray, pose: np.ndarray) -> np.ndarray:
     return decoupled_log(pose @ invert_pose(start))
 
 
-def _huber_weights(residual: np.ndarray, scale: float) -> np.ndarray:
-    a = np.abs(residual) / max(scale, 1e-12)
-    return np.where(a <= 1.345, 1.0, 1.345 / np.maximum(a, 1e-12))
-
-
 def align(pose: np.ndarray, K: np.ndarray, photometric: PhotometricTarget | None, gray: np.ndarray | None,
           geometric: GeometricTarget | None, geometric_sigma_m: float,
           blur_levels: tuple[float, ...] = (4.0, 2.0, 0.8), iterations: int = 8,
@@ -342,22 +340,22 @@ def align(pose: np.ndarray, K: np.ndarray, photometric: PhotometricTarget | None
             level_intensity = photometric.intensities(sigma)  # the keyframe at the same blur
         scales: dict[str, float] = {}
 
-        def system(p: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float, float]:
+        def system(p: np.ndarray) -> Linearisation:
             H, g, cost, rp, rg = np.zeros((6, 6)), np.zeros(6), 0.0, float("nan"), float("nan")
             if use_photo:
                 r, J = photometric_terms(p, photometric, level_intensity, image, grad_x, grad_y, K)
                 if len(r) >= 50:
                     scale = scales.setdefault("p", max(1.4826 * float(np.median(np.abs(r))), 0.05))
-                    w = _huber_weights(r, scale) / scale ** 2
+                    w = robust_weights(np.abs(r), "huber", HUBER_K * scale) / scale ** 2
                     # Points that left the image are charged as if at the Huber threshold.
                     missing = len(photometric) - len(r)
                     H += (J * w[:, None]).T @ J
                     g += (J * w[:, None]).T @ r
-                    cost += float((w * r ** 2).sum()) + missing * 1.345 ** 2
+                    cost += float((w * r ** 2).sum()) + missing * HUBER_K ** 2
                     rp = float(np.sqrt(np.mean(r ** 2)))
             if use_geo:
                 r, J = geometric_terms(p, geometric)
-                w = _huber_weights(r, geometric_sigma_m) / geometric_sigma_m ** 2
+                w = robust_weights(np.abs(r), "huber", HUBER_K * geometric_sigma_m) / geometric_sigma_m ** 2
                 H += (J * w[:, None]).T @ J
                 g += (J * w[:, None]).T @ r
                 cost += float((w * r ** 2).sum())
@@ -373,26 +371,16 @@ def align(pose: np.ndarray, K: np.ndarray, photometric: PhotometricTarget | None
                 H += blind_anchor
                 g += blind_anchor @ r
                 cost += float(r @ blind_anchor @ r)
-            return H, g, cost, rp, rg
+            return Linearisation(H, g, cost, (rp, rg))
 
-        H, g, cost, photo_rmse, geo_rmse = system(pose)
-        lam = 1e-4
-        for _ in range(iterations):
-            total += 1
-            diag = np.diag(np.diag(H)) + np.eye(6) * 1e-9
-            delta = -np.linalg.solve(H + lam * diag, g)
-            trial = decoupled_exp(delta) @ pose
-            H_t, g_t, cost_t, rp_t, rg_t = system(trial)
-            if cost_t <= cost:
-                pose, H, g, cost, photo_rmse, geo_rmse = trial, H_t, g_t, cost_t, rp_t, rg_t
-                lam = max(lam / 10.0, 1e-7)
-                if np.abs(delta[:3]).max() < 1e-5 and np.abs(delta[3:]).max() < 1e-6:
-                    break
-            else:
-                lam *= 10.0
-                if lam > 1e4:
-                    break
-        info = H
+        result = levenberg_marquardt(
+            pose, system, lambda p, delta: decoupled_exp(delta) @ p, damping=1e-4, min_damping=1e-7,
+            max_damping=1e4, max_trials=iterations,
+            converged=lambda delta, _before, _after: bool(np.abs(delta[:3]).max() < 1e-5
+                                                          and np.abs(delta[3:]).max() < 1e-6))
+        pose, total = result.state, total + result.trials
+        info = result.linearisation.hessian
+        photo_rmse, geo_rmse = result.linearisation.extra
     U, _, Vt = np.linalg.svd(pose[:3, :3])  # re-orthonormalise after the multiplicative updates
     pose[:3, :3] = U @ Vt
     return AlignResult(pose, total, photo_rmse, geo_rmse, info)
