@@ -1,24 +1,26 @@
-"""Rotations and rigid motions as small tangent vectors: the conventions gtr's solvers use, in one place.
+"""Rotations and rigid motions as small tangent vectors: the one convention gtr's solvers use.
 
 Poses are object-in-camera 4x4 matrices T (OpenCV camera, metres): x_cam = R x_obj + t.
 
-Tangent conventions (each solver keeps the one its Jacobians were derived for; all three are here):
+One tangent, one exponential: ξ = [ω, v], rotation first (rotation vector in radians, translation in
+metres), mapped to a rigid motion by the SE(3) exponential :func:`se3_exp` (numpy) / :func:`se3_exp_torch`
+(torch, plain ops so that forward-mode autodiff batches through it). It equals pypose's
+``se3([v, ω]).Exp()`` (pypose puts the translation first). Where the step is applied depends on the frame
+its Jacobians are written in:
 
-=====================  =======================  ==============================  ===========================
-user                   tangent                  map to a 4x4                    applied as
-=====================  =======================  ==============================  ===========================
-``tracking.direct``    [ω, v], ω first          :func:`decoupled_exp`           T ← E(ξ) · T (camera frame)
-(Levenberg–Marquardt)  (rotation vector, rad;   (R = exp(ω), t = v: rotation     left-multiplied
-                       translation, m)          and translation decoupled, not
-                                                the SE(3) exponential)
-``pgo.graph``          [ω, τ], ω first          :func:`so3_exp_torch` for R,    T ← T0 · [R(ω) | τ]
-(pose graph, torch)                             τ added as is                   (object frame) right
-``splat.pose``         pypose ``se3``: [ρ, φ],  ``pp.se3(ξ).Exp()`` = the true  T ← T0 · Exp(ξ)
-(render-and-compare)   translation first        SE(3) exponential               (object frame) right
-=====================  =======================  ==============================  ===========================
+=====================  ===============================  ========================================
+user                   applied as                       frame
+=====================  ===============================  ========================================
+``tracking.direct``    T ← Exp(ξ) · T   (left)          camera: ω turns about the camera origin
+(Levenberg–Marquardt)
+``pgo.graph``          T_k ← T0_k · Exp(ξ_k)   (right)  object: ω turns about the object origin
+(pose graph, torch)
+``splat.pose``         T ← T0 · Exp(ξ)   (right)        object
+(render-and-compare)
+=====================  ===============================  ========================================
 
-:func:`se3_exp` / :func:`se3_log` are the true SE(3) exponential and logarithm with gtr's ω-first order
-(``se3_exp([ω, v])`` equals pypose's ``se3([v, ω]).Exp()``), for code that needs the geodesic motion.
+A rotation by θ about the line through the point c with direction n is exactly ξ = (θ n, −θ n × c), at
+any angle, in the frame of the side it is applied on.
 """
 
 from __future__ import annotations
@@ -54,34 +56,42 @@ def angle_about(rotation: np.ndarray, direction: np.ndarray) -> float:
     return float(so3_log(rotation) @ direction)
 
 
-def so3_exp_torch(omega: torch.Tensor) -> torch.Tensor:
-    """Rodrigues for a batch: rotation matrices [..., 3, 3] of rotation vectors [..., 3], in plain torch ops
-    (so that forward-mode autodiff can batch through it; pypose's LieTensor cannot be vmapped with jvp)."""
+def _exp_coefficients_torch(omega: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """(a, b, c, W = [ω]×) with exp(W) = I + a W + b W² and SE(3)'s V = I + b W + c W² (θ = |ω|):
+    a = sin θ / θ, b = (1 − cos θ) / θ², c = (θ − sin θ) / θ³, their Taylor series near 0 (where the
+    closed forms cancel; the switch is at θ² = 1e-12 in float64, 1e-6 in float32)."""
     theta2 = (omega * omega).sum(-1, keepdim=True)
-    small = theta2 < _SMALL
-    theta = torch.sqrt(torch.where(small, torch.ones_like(theta2), theta2))
+    small = theta2 < (_SMALL if omega.dtype == torch.float64 else 1e-6)
+    safe2 = torch.where(small, torch.ones_like(theta2), theta2)
+    theta = torch.sqrt(safe2)
     a = torch.where(small, 1 - theta2 / 6, torch.sin(theta) / theta)
-    b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / torch.where(small, torch.ones_like(theta2),
-                                                                                       theta2))
+    b = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / safe2)
+    c = torch.where(small, 1 / 6 - theta2 / 120, (theta - torch.sin(theta)) / (safe2 * theta))
     x, y, z = omega.unbind(-1)
     zero = torch.zeros_like(x)
     wedge = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).reshape(omega.shape[:-1] + (3, 3))
+    return a[..., None], b[..., None], c[..., None], wedge
+
+
+def so3_exp_torch(omega: torch.Tensor) -> torch.Tensor:
+    """Rodrigues for a batch: rotation matrices [..., 3, 3] of rotation vectors [..., 3], in plain torch ops
+    (so that forward-mode autodiff can batch through it; pypose's LieTensor cannot be vmapped with jvp)."""
+    a, b, _, wedge = _exp_coefficients_torch(omega)
     eye = torch.eye(3, dtype=omega.dtype).expand_as(wedge)
-    return eye + a[..., None] * wedge + b[..., None] * (wedge @ wedge)
+    return eye + a * wedge + b * (wedge @ wedge)
 
 
-def decoupled_exp(xi: np.ndarray) -> np.ndarray:
-    """4x4 [exp(ω) | v] of ξ = [ω, v] (rotation vector in radians, translation in metres): rotation and
-    translation decoupled — ``tracking.direct``'s update, applied on the left in the camera frame."""
-    pose = np.eye(4)
-    pose[:3, :3] = so3_exp(xi[:3])
-    pose[:3, 3] = xi[3:]
-    return pose
-
-
-def decoupled_log(pose: np.ndarray) -> np.ndarray:
-    """ξ = [ω, v] with ``decoupled_exp(ξ)`` = ``pose`` (4x4)."""
-    return np.concatenate([so3_log(pose[:3, :3]), pose[:3, 3]])
+def se3_exp_torch(xi: torch.Tensor) -> torch.Tensor:
+    """The SE(3) exponential for a batch: 4x4 matrices [..., 4, 4] of ξ = [ω, v] [..., 6] (ω first;
+    radians, metres) in plain torch ops — :func:`se3_exp` in torch."""
+    a, b, c, wedge = _exp_coefficients_torch(xi[..., :3])
+    eye = torch.eye(3, dtype=xi.dtype).expand_as(wedge)
+    square = wedge @ wedge
+    rotation = eye + a * wedge + b * square
+    translation = (eye + b * wedge + c * square) @ xi[..., 3:, None]
+    bottom = torch.zeros(xi.shape[:-1] + (1, 4), dtype=xi.dtype)
+    bottom[..., 0, 3] = 1.0
+    return torch.cat([torch.cat([rotation, translation], -1), bottom], -2)
 
 
 def _left_jacobian(omega: np.ndarray) -> np.ndarray:

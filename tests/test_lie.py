@@ -1,11 +1,12 @@
-"""gtr.lie: exp/log round trips, the torch Rodrigues against scipy (and its gradients), pypose agreement."""
+"""gtr.lie: exp/log round trips, the torch exponentials against scipy and numpy (and their gradients), pypose
+agreement."""
 
 import numpy as np
 import pypose as pp
 import pytest
 import torch
 
-from gtr.lie import (angle_about, decoupled_exp, decoupled_log, se3_exp, se3_log, skew, so3_exp, so3_exp_torch, so3_log)
+from gtr.lie import angle_about, se3_exp, se3_exp_torch, se3_log, skew, so3_exp, so3_exp_torch, so3_log
 
 RNG = np.random.default_rng(7)
 TANGENTS = [RNG.normal(size=6) * [1.0, 1.0, 1.0, 0.1, 0.1, 0.1] for _ in range(20)] + \
@@ -21,7 +22,6 @@ def test_skew_is_the_cross_product():
 @pytest.mark.parametrize("xi", TANGENTS)
 def test_exp_log_round_trips(xi):
     assert np.allclose(so3_log(so3_exp(xi[:3])), xi[:3], atol=1e-12)
-    assert np.allclose(decoupled_log(decoupled_exp(xi)), xi, atol=1e-12)
     assert np.allclose(se3_log(se3_exp(xi)), xi, atol=1e-10)
     pose = se3_exp(xi)
     assert np.allclose(pose[:3, :3] @ pose[:3, :3].T, np.eye(3), atol=1e-12) and pose[3, 3] == 1.0
@@ -34,11 +34,26 @@ def test_se3_exp_is_pyposes_with_rotation_first(xi):
     assert np.allclose(ours, theirs, atol=1e-10)
 
 
-def test_se3_exp_of_a_pure_spin_turns_about_the_origin_and_decoupled_exp_does_not_move_the_point():
-    # a quarter turn about z with v = (1, 0, 0): the geodesic moves along an arc, decoupled adds v as is
-    xi = np.array([0.0, 0.0, np.pi / 2, 1.0, 0.0, 0.0])
-    assert np.allclose(se3_exp(xi)[:3, 3], [2 / np.pi, 2 / np.pi, 0.0], atol=1e-12)
-    assert np.allclose(decoupled_exp(xi)[:3, 3], [1.0, 0.0, 0.0])
+def test_a_rotation_about_a_line_is_one_tangent_at_any_angle():
+    # θ about the line through c with direction n: ξ = (θ n, −θ n × c) moves c nowhere and turns about n
+    n, c = np.array([0.0, 0.6, 0.8]), np.array([0.3, -0.2, 0.5])
+    for theta in (1e-7, 0.1, 2.0, 3.0):
+        motion = se3_exp(np.concatenate([theta * n, -theta * np.cross(n, c)]))
+        assert np.allclose(motion[:3, :3] @ c + motion[:3, 3], c, atol=1e-12)
+        assert abs(angle_about(motion[:3, :3], n) - theta) < 1e-12
+
+
+def test_torch_se3_exp_matches_numpy_in_both_dtypes_and_its_gradient_is_right():
+    xis = np.stack(TANGENTS)
+    np.testing.assert_allclose(se3_exp_torch(torch.tensor(xis)).numpy(), np.stack([se3_exp(x) for x in xis]),
+                               atol=1e-12)
+    small = [x * s for x in TANGENTS[:4] for s in (1e-2, 1e-4)]  # around the float32 Taylor switch
+    for x in TANGENTS + small:
+        ours = se3_exp_torch(torch.tensor(x, dtype=torch.float32)).numpy()
+        np.testing.assert_allclose(ours, se3_exp(x), atol=2e-6)
+    assert se3_exp_torch(torch.zeros(2, 3, 6)).shape == (2, 3, 4, 4)
+    for xi in (torch.tensor(xis[:3]), torch.full((1, 6), 1e-8)):
+        assert torch.autograd.gradcheck(se3_exp_torch, (xi.clone().requires_grad_(True),))
 
 
 def test_torch_rodrigues_matches_scipy_in_both_branches_and_its_gradient_is_right():

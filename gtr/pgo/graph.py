@@ -25,7 +25,7 @@ import pypose as pp
 import torch
 from torch import nn
 
-from gtr.lie import so3_exp_torch
+from gtr.lie import se3_exp_torch
 from gtr.lm import KERNELS, Linearisation, levenberg_marquardt, robust_cost, robust_weights
 
 @dataclass
@@ -100,8 +100,8 @@ class PGOResult:
 class ReprojectionGraph(nn.Module):
     """The pose graph as a module whose forward returns per-correspondence residuals [M, 2] (pixels).
 
-    Parameters: a tangent [N, 6] per node, (rotation vector, translation) applied in the object frame,
-    T_k = T0_k · [R(ω_k) | τ_k], so a rotation turns the object about its own origin.
+    Parameters: a tangent ξ_k = [ω_k, τ_k] [N, 6] per node (rotation vector, translation) applied in the
+    object frame, T_k = T0_k · Exp(ξ_k) (``gtr.lie``), so a rotation turns the object about its own origin.
     """
 
     def __init__(self, poses: np.ndarray, edges: list[EdgeMatches], K: np.ndarray):
@@ -123,10 +123,8 @@ class ReprojectionGraph(nn.Module):
 
     def node_matrices(self) -> tuple[torch.Tensor, torch.Tensor]:
         """(rotations [N, 3, 3], translations [N, 3]) of the current object-in-camera poses."""
-        delta_r = so3_exp_torch(self.tangent[:, :3])
-        rotation = self.base[:, :3, :3] @ delta_r
-        translation = (self.base[:, :3, :3] @ self.tangent[:, 3:, None])[..., 0] + self.base[:, :3, 3]
-        return rotation, translation
+        moved = self.base @ se3_exp_torch(self.tangent)
+        return moved[:, :3, :3], moved[:, :3, 3]
 
     def forward(self, _input: torch.Tensor | None = None) -> torch.Tensor:
         rotation, translation = self.node_matrices()
@@ -150,7 +148,7 @@ class ReprojectionGraph(nn.Module):
 def correspondence_jacobians(graph: ReprojectionGraph) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(residuals [M, 2], J_i [M, 2, 6], J_j [M, 2, 6]) at the current tangent = 0 (analytic).
 
-    With T_k = T0_k · [R(ω) | τ]: the object-frame point P = T_i⁻¹ x_i moves by dP = [P]× dω_i − dτ_i,
+    With T_k = T0_k · Exp([ω, τ]) (at ξ = 0 the same first derivatives as [R(ω) | τ]): the object-frame point P = T_i⁻¹ x_i moves by dP = [P]× dω_i − dτ_i,
     the point in camera j by R_j (dP − [P]× dω_j + dτ_j), then through the pinhole Jacobian.
     """
     rotation, translation = graph.node_matrices()
@@ -196,12 +194,9 @@ def _normal_equations(graph: ReprojectionGraph, kernel: str, delta_px: float
 
 def _retract(base: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
     """The poses [N, 4, 4] after the tangent step [(N − 1) · 6] on every node but the gauge node 0:
-    T_k ← T_k · [R(ω_k) | τ_k] (object frame)."""
+    T_k ← T_k · Exp(ξ_k) (object frame, ``gtr.lie``)."""
     tangent = torch.cat([torch.zeros(6, dtype=step.dtype), step]).reshape(-1, 6)
-    moved = base.clone()
-    moved[:, :3, :3] = base[:, :3, :3] @ so3_exp_torch(tangent[:, :3])
-    moved[:, :3, 3] = (base[:, :3, :3] @ tangent[:, 3:, None])[..., 0] + base[:, :3, 3]
-    return moved
+    return base @ se3_exp_torch(tangent)
 
 
 def solve_block_sparse(graph: ReprojectionGraph, kernel: str, deltas_px: tuple[float, ...], iterations: int,

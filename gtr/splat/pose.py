@@ -1,7 +1,7 @@
 """Render-and-compare pose refinement against a frozen Gaussian model (README "How the tracker works").
 
-The pose is T = T0 · Exp(ξ) with ξ a pypose se3 tangent (translation in metres along the object axes,
-rotation in radians about the object origin), so rotation and translation do not trade off through the
+The pose is T = T0 · Exp(ξ) with ξ = [ω, v] the ``gtr.lie`` tangent (rotation in radians about the object
+origin, translation in metres along the object axes), so rotation and translation do not trade off through the
 camera's lever arm. Adam, coarse to fine over an image pyramid, minimises
 
     L = λc L1(N_S(Î), N_S(I)) + λd L1(D̂ / α̂, D) + λa L1(α̂, M)
@@ -27,9 +27,9 @@ from dataclasses import dataclass
 
 import kornia
 import numpy as np
-import pypose as pp
 import torch
 
+from gtr.lie import se3_exp_torch
 from gtr.splat.fit import View
 from gtr.splat.gaussians import Gaussians
 from gtr.splat.rasterize import Render
@@ -95,7 +95,7 @@ def normalised_grey(rgb: torch.Tensor, sigma_px: float, support: torch.Tensor | 
 
 
 def _pose(base: torch.Tensor, xi: torch.Tensor) -> torch.Tensor:
-    return base @ pp.se3(xi).Exp().matrix()
+    return base @ se3_exp_torch(xi)
 
 
 class _Problem:
@@ -175,7 +175,7 @@ def _refine_level(problem: _Problem, base: torch.Tensor, iterations: int, factor
         pixels = int(problem.compared(problem.render(base)).sum())
     if pixels == 0:
         return PoseRefinement(base.double().numpy(), float("nan"), float("nan"), 0, False, 0)
-    scale = factor * torch.tensor([cfg.lr_translation_m] * 3 + [cfg.lr_rotation_rad] * 3)
+    scale = factor * torch.tensor([cfg.lr_rotation_rad] * 3 + [cfg.lr_translation_m] * 3)
     xi = torch.zeros(6, requires_grad=True)
     optimiser = torch.optim.Adam([xi], lr=1.0)
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimiser, cfg.lr_decay)

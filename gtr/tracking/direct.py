@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 
 from gtr.geometry import invert_pose, transform_points
-from gtr.lie import decoupled_exp, decoupled_log, skew
+from gtr.lie import se3_exp, se3_log, skew
 from gtr.lm import Linearisation, levenberg_marquardt, robust_weights
 
 HUBER_K = 1.345  # Huber threshold in robust σ (95 % efficiency under Gaussian noise)
@@ -305,8 +305,8 @@ def _centred_scaling(centre: np.ndarray, radius: float) -> np.ndarray:
 
 
 def _tangent_from(start: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """[ω, v] with pose = decoupled_exp([ω, v]) · start."""
-    return decoupled_log(pose @ invert_pose(start))
+    """[ω, v] with pose = se3_exp([ω, v]) · start (camera frame)."""
+    return se3_log(pose @ invert_pose(start))
 
 
 def align(pose: np.ndarray, K: np.ndarray, photometric: PhotometricTarget | None, gray: np.ndarray | None,
@@ -374,7 +374,7 @@ def align(pose: np.ndarray, K: np.ndarray, photometric: PhotometricTarget | None
             return Linearisation(H, g, cost, (rp, rg))
 
         result = levenberg_marquardt(
-            pose, system, lambda p, delta: decoupled_exp(delta) @ p, damping=1e-4, min_damping=1e-7,
+            pose, system, lambda p, delta: se3_exp(delta) @ p, damping=1e-4, min_damping=1e-7,
             max_damping=1e4, max_trials=iterations,
             converged=lambda delta, _before, _after: bool(np.abs(delta[:3]).max() < 1e-5
                                                           and np.abs(delta[3:]).max() < 1e-6))

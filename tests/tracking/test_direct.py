@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from gtr.geometry import geodesic_deg, make_pose, rotation_about, transform_points, invert_pose
-from gtr.lie import decoupled_exp as _exp
+from gtr.lie import se3_exp as _exp
 from gtr.tracking.direct import (GeometricTarget, align, anchor_terms, geometric_terms, photometric_image,
                                  sample_target, unobservable_anchor)
 from gtr.tracking.features import to_gray
