@@ -75,12 +75,11 @@ class LMResult(Generic[State]):
 
 
 def damped_step(hessian: Array, gradient: Array, damping: float) -> Array:
-    """δ = −(H + λ diag(max(diag H, 1e-9)))⁻¹ g (numpy or torch)."""
+    """δ = −(H + λ (diag(H) + 1e-9 I))⁻¹ g (numpy or torch)."""
     if isinstance(hessian, torch.Tensor):
-        lhs = hessian + damping * torch.diag(torch.diagonal(hessian).clamp_min(1e-9))
-        return -torch.linalg.solve(lhs, gradient)
-    lhs = hessian + damping * np.diag(np.maximum(np.diag(hessian), 1e-9))
-    return -np.linalg.solve(lhs, gradient)
+        eye = torch.eye(len(hessian), dtype=hessian.dtype)
+        return -torch.linalg.solve(hessian + damping * (torch.diag(torch.diagonal(hessian)) + eye * 1e-9), gradient)
+    return -np.linalg.solve(hessian + damping * (np.diag(np.diag(hessian)) + np.eye(len(hessian)) * 1e-9), gradient)
 
 
 def levenberg_marquardt(state: State, linearise: Callable[[State], Linearisation],

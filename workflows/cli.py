@@ -42,8 +42,9 @@ def _parser() -> argparse.ArgumentParser:
     synth.add_argument("--occluder", choices=("none", "hand"), default="none")
     synth.add_argument("--out", required=True, type=Path)
     ev = sub.add_parser("eval", help="evaluate a run folder against a sequence with ground truth")
-    ev.add_argument("run_dir", type=Path)
-    ev.add_argument("sequence", type=Path)
+    ev.add_argument("run_dir", type=Path, help="a run folder (output= of a run): its ob_in_cam/ poses and mesh.ply")
+    ev.add_argument("sequence", type=Path, help="the sequence folder the run tracked, with annotated_poses/ "
+                    "(and gt_mesh.ply for the shape metrics); writes metrics.json into the run folder")
     conv = sub.add_parser("convert", help="convert other layouts into the gtr sequence layout")
     conv.add_argument("kind", choices=("kinect", "rosbag"),
                       help="kinect: slambook-style folder; rosbag: a ROS 1 .bag or ROS 2 bag folder")
@@ -57,7 +58,7 @@ def _parser() -> argparse.ArgumentParser:
     conv.add_argument("--depth-scale", type=float, default=0.001,
                       help="rosbag: metres per unit of 16UC1 depth (0.001 = millimetres)")
     status = sub.add_parser("status", help="show what a run store holds")
-    status.add_argument("run_dir", type=Path)
+    status.add_argument("run_dir", type=Path, help="a run folder (output= of an earlier run)")
     status.add_argument("--settings", action="store_true",
                         help="print every stage's recorded settings / input fingerprint in full (JSON)")
     return parser

@@ -346,7 +346,7 @@ def align(pose: np.ndarray, K: np.ndarray, photometric: PhotometricTarget | None
                 r, J = photometric_terms(p, photometric, level_intensity, image, grad_x, grad_y, K)
                 if len(r) >= 50:
                     scale = scales.setdefault("p", max(1.4826 * float(np.median(np.abs(r))), 0.05))
-                    w = robust_weights(np.abs(r), "huber", HUBER_K * scale) / scale ** 2
+                    w = robust_weights(np.abs(r) / scale, "huber", HUBER_K) / scale ** 2
                     # Points that left the image are charged as if at the Huber threshold.
                     missing = len(photometric) - len(r)
                     H += (J * w[:, None]).T @ J
@@ -355,7 +355,7 @@ def align(pose: np.ndarray, K: np.ndarray, photometric: PhotometricTarget | None
                     rp = float(np.sqrt(np.mean(r ** 2)))
             if use_geo:
                 r, J = geometric_terms(p, geometric)
-                w = robust_weights(np.abs(r), "huber", HUBER_K * geometric_sigma_m) / geometric_sigma_m ** 2
+                w = robust_weights(np.abs(r) / geometric_sigma_m, "huber", HUBER_K) / geometric_sigma_m ** 2
                 H += (J * w[:, None]).T @ J
                 g += (J * w[:, None]).T @ r
                 cost += float((w * r ** 2).sum())
