@@ -39,7 +39,7 @@ from gtr.io.sequence import open_sequence  # noqa: E402
 from gtr.tracking.direct import (GeometricTarget, blind_rotation_axis, drop_static_samples,  # noqa: E402
                                  photometric_image, sample_target, spin_scan)
 from gtr.tracking.features import to_gray  # noqa: E402
-from gtr.tracking.geometry3d import frame_cloud  # noqa: E402
+from gtr.tracking.object_model import frame_cloud  # noqa: E402
 from workflows.heldout import DEV_SEEDS  # noqa: E402
 
 DELTAS_DEG = (-3.0, -1.0, 1.0, 3.0)

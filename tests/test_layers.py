@@ -1,6 +1,7 @@
 """The design card's layers, held over the import graph (every ``import``, also those inside functions):
 ``workflows`` → ``gtr``, ``storage``; ``storage`` → ``gtr``; ``gtr`` (the algorithms) never imports
-``workflows``, ``storage``, Ray, zarr or Hydra, and its modules import one another without a cycle."""
+``workflows``, ``storage``, Ray, zarr or Hydra, its modules import one another without a cycle, and its
+packages keep the order of ``GTR_LAYERS``."""
 
 from __future__ import annotations
 
@@ -11,6 +12,18 @@ import networkx as nx
 
 ROOT = Path(__file__).resolve().parents[1]
 OUTER_LAYERS = {"workflows", "storage", "ray", "zarr", "hydra", "omegaconf"}
+
+# gtr's packages (and top-level modules), lowest first: each imports only from layers below its own, or
+# from itself. ``tracking`` and ``pgo`` share a layer and may use each other: the tracker drives loop
+# closure, and the loop closure and spin graph reuse the tracker's models and matchers (their modules
+# still import one another without a cycle).
+GTR_LAYERS = [
+    {"errors", "geometry", "lie", "lm", "results"},          # pose algebra, solvers, errors, result types
+    {"io", "splat", "prompt_mask"},                           # sequences on disk, the 3DGS engine, first masks
+    {"metrics", "tracking", "pgo", "recon", "viz"},           # evaluation, the online tracker, PGO, meshes
+    {"synth"},                                                # the generator (draws pose graphs from pgo)
+]
+SHARED_LAYER = {frozenset({"tracking", "pgo"})}
 
 
 def module_imports(root: Path, package: str) -> dict[str, set[str]]:
@@ -53,6 +66,29 @@ def import_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return [sorted(cycle) for cycle in nx.simple_cycles(edges)]
 
 
+def layer_order_violations(graph: dict[str, set[str]], layers: list[set[str]],
+                           shared: set[frozenset[str]]) -> list[str]:
+    """``package -> package`` for every import of gtr's that goes to its own layer or above (``shared``
+    pairs excepted), and ``package -> ?`` for a package no layer names."""
+    rank = {name: level for level, names in enumerate(layers) for name in names}
+    found = set()
+    for module, names in graph.items():
+        parts = module.split(".")
+        if len(parts) < 2:
+            continue
+        source = parts[1]
+        for name in names:
+            target_parts = name.split(".")
+            if target_parts[0] != "gtr" or len(target_parts) < 2 or target_parts[1] == source:
+                continue
+            target = target_parts[1]
+            if source not in rank or target not in rank:
+                found.add(f"{source if source not in rank else target} -> ?")
+            elif rank[target] >= rank[source] and frozenset({source, target}) not in shared:
+                found.add(f"{source} -> {target}")
+    return sorted(found)
+
+
 def test_gtr_never_imports_the_outer_layers():
     assert layer_violations(module_imports(ROOT, "gtr"), OUTER_LAYERS) == []
 
@@ -63,6 +99,25 @@ def test_storage_never_imports_workflows_ray_or_hydra():
 
 def test_gtr_modules_import_one_another_without_a_cycle():
     assert import_cycles(module_imports(ROOT, "gtr")) == []
+
+
+def test_gtr_packages_keep_their_layer_order():
+    assert layer_order_violations(module_imports(ROOT, "gtr"), GTR_LAYERS, SHARED_LAYER) == []
+
+
+def test_the_layer_order_check_catches_an_import_upward_and_an_unnamed_package(tmp_path):
+    """A pose-algebra module that imported the tracker, or a new package no layer names, fails the test above."""
+    package = tmp_path / "gtr"
+    for sub in ("tracking", "pgo", "newpkg"):
+        (package / sub).mkdir(parents=True)
+        (package / sub / "__init__.py").write_text("")
+    (package / "__init__.py").write_text("")
+    (package / "lie.py").write_text("def exp():\n    from gtr.tracking.direct import align\n")
+    (package / "tracking" / "direct.py").write_text("from gtr.pgo.graph import EdgeMatches\nfrom gtr.lie import exp\n")
+    (package / "pgo" / "graph.py").write_text("from gtr.tracking import direct\n")
+    (package / "newpkg" / "a.py").write_text("from gtr.lie import exp\n")
+    graph = module_imports(tmp_path, "gtr")
+    assert layer_order_violations(graph, GTR_LAYERS, SHARED_LAYER) == ["lie -> tracking", "newpkg -> ?"]
 
 
 def test_the_checks_catch_a_forbidden_import_and_a_cycle(tmp_path):

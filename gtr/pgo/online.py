@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from gtr.geometry import invert_pose, project, transform_points
-from gtr.tracking.geometry3d import ObjectModel, frame_cloud
+from gtr.tracking.object_model import ObjectModel, frame_cloud
 from gtr.tracking.matching import track_points
 from gtr.pgo.graph import EdgeMatches, optimise_pose_graph
 from gtr.tracking.state import TrackedFrame

@@ -27,7 +27,7 @@ from scipy.spatial.transform import Rotation
 
 from gtr.geometry import invert_pose, project, transform_points
 from gtr.tracking.direct import GeometricTarget, blind_rotation_axis
-from gtr.tracking.geometry3d import ObjectModel, frame_cloud
+from gtr.tracking.object_model import ObjectModel, frame_cloud
 from gtr.tracking.print_image import mask_box, static_background
 from gtr.pgo.spin_axis import axis_fit, perpendicular_basis, refine_axis, spin_about, wrap_deg
 from gtr.pgo.spin_solve import solve_corrections

@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 from gtr.geometry import geodesic_deg, invert_pose, project, transform_points
 from gtr.results import FLAG_DENSE
 from gtr.tracking.features import motion_information, structure_tensors
-from gtr.tracking.geometry3d import lift, view_cosines
+from gtr.tracking.object_model import lift, view_cosines
 from gtr.tracking.occlusion import dilate_mask
 from gtr.tracking.matching import track_points
 from gtr.tracking.registration import register

@@ -6,7 +6,7 @@ import numpy as np
 import open3d as o3d
 
 from gtr.geometry import canonical_first_pose
-from gtr.tracking.geometry3d import frame_cloud
+from gtr.tracking.object_model import frame_cloud
 
 
 class OdometryBaseline:

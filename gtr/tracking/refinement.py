@@ -14,7 +14,7 @@ from gtr.lie import angle_about
 from gtr.results import FLAG_GS_REFINED, FLAG_GS_REJECTED, FLAG_ICP_REJECTED, FLAG_LOST, FLAG_SPIN_SCANNED
 from gtr.tracking.direct import (GeometricTarget, PhotometricTarget, align, blind_rotation_axis, drop_static_samples,
                                  spin_scan, unobservable_anchor)
-from gtr.tracking.geometry3d import ObjectModel, associate, frame_cloud, geometric_complexity
+from gtr.tracking.object_model import ObjectModel, associate, frame_cloud, geometric_complexity
 from gtr.tracking.print_image import mask_box, print_image, static_background
 from gtr.tracking.state import Keyframe, TrackedFrame
 

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from gtr.geometry import geodesic_deg, invert_pose, is_rigid
 from gtr.results import FLAG_ABSENT, FrameResult
-from gtr.tracking.geometry3d import frame_cloud, geometric_fit, icp_to_model, lift
+from gtr.tracking.object_model import frame_cloud, geometric_fit, icp_to_model, lift
 from gtr.tracking.matching import match_descriptors
 from gtr.tracking.registration import register
 from gtr.tracking.state import TrackedFrame, object_centroid

@@ -35,7 +35,7 @@ from gtr.results import (FLAG_COAST_STOPPED, FLAG_LOST, FLAG_LOW_TEXTURE, FLAG_M
 from gtr.tracking.features import (SiftDetector, appearance_complexity, corner_points, high_pass, informative_points,
                                    local_normalise, structure_tensors, to_gray)
 from gtr.tracking.direct import photometric_image, sample_target
-from gtr.tracking.geometry3d import ObjectModel, lift
+from gtr.tracking.object_model import ObjectModel, lift
 from gtr.tracking.occlusion import find_support_plane, propagate_masks
 from gtr.tracking.matching import DenseMatcher
 from gtr.splat.keyframes import KeyframeSplats

@@ -12,7 +12,7 @@ from gtr.geometry import is_rigid
 from gtr.lie import angle_about
 from gtr.results import FLAG_GEOMETRY_OVERRULED, FLAG_LOST, FLAG_RELOCALISED, FLAG_SILHOUETTE_OVERRULED
 from gtr.tracking.direct import GeometricTarget, blind_rotation_axis
-from gtr.tracking.geometry3d import associate, frame_cloud, geometric_fit, icp_to_model
+from gtr.tracking.object_model import associate, frame_cloud, geometric_fit, icp_to_model
 from gtr.tracking.silhouette import allowed_region, outside_share
 from gtr.tracking.state import TrackedFrame
 

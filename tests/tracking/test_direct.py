@@ -9,7 +9,7 @@ from gtr.lie import se3_exp as _exp
 from gtr.tracking.direct import (GeometricTarget, align, anchor_terms, geometric_terms, photometric_image,
                                  sample_target, unobservable_anchor)
 from gtr.tracking.features import to_gray
-from gtr.tracking.geometry3d import frame_cloud
+from gtr.tracking.object_model import frame_cloud
 
 POSE = make_pose(rotation_about([1, 2, 3], 0.5), np.array([0.1, 0.0, 0.5]))
 

@@ -9,7 +9,7 @@ from gtr.geometry import invert_pose, make_pose, rotation_about
 from gtr.io.sequence import open_sequence
 from gtr.synth.generate import SynthSpec, generate_sequence
 from gtr.synth.trajectory import TurntableTrajectory
-from gtr.tracking.geometry3d import ObjectModel, frame_cloud
+from gtr.tracking.object_model import ObjectModel, frame_cloud
 from gtr.tracking.occlusion import find_support_plane, propagate_masks
 
 VOXEL = 0.003

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from gtr.geometry import invert_pose, transform_points
-from gtr.tracking.geometry3d import ObjectModel, associate, frame_cloud, geometric_complexity, lift, view_cosines
+from gtr.tracking.object_model import ObjectModel, associate, frame_cloud, geometric_complexity, lift, view_cosines
 
 K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
 
