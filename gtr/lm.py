@@ -4,8 +4,8 @@ and the spin graph's 1-D solve share.
 
 The loop minimises a cost over a state that only the caller knows how to move: ``linearise(state)`` gives
 the Gauss–Newton system (H, g) and the cost at ``state``; ``retract(state, delta)`` applies the step
-δ = −(H + λ diag(H))⁻¹ g. A step that raises the cost is undone and λ raised tenfold; an accepted one lowers
-λ tenfold. So the estimate never ends worse than it started.
+δ = −(H + λ (diag(H) + 1e-9 I))⁻¹ g. A step that raises the cost is undone and λ raised tenfold; an
+accepted one lowers λ tenfold. So the estimate never ends worse than it started.
 """
 
 from __future__ import annotations
@@ -86,7 +86,7 @@ def levenberg_marquardt(state: State, linearise: Callable[[State], Linearisation
                         retract: Callable[[State, Any], State], *,
                         cost: Callable[[State], float] | None = None,
                         converged: Callable[[Any, float, float], bool] | None = None,
-                        start: Linearisation | None = None, damping: float = 1e-4, min_damping: float = 1e-9,
+                        damping: float = 1e-4, min_damping: float = 1e-9,
                         max_damping: float = math.inf, max_steps: int | None = None, max_trials: int | None = None,
                         max_rejections: int | None = None) -> LMResult[State]:
     """Minimise from ``state`` (see the module docstring).
@@ -95,9 +95,9 @@ def levenberg_marquardt(state: State, linearise: Callable[[State], Linearisation
     at accepted states); without it every trial is linearised and an accepted one's system reused.
     ``converged(delta, cost_before, cost_after)`` ends the loop after an accepted step. Budgets:
     ``max_steps`` accepted steps, ``max_trials`` solves in all, ``max_rejections`` in a row, or λ above
-    ``max_damping`` after a rejection. ``start``: the linearisation at ``state`` when the caller has it.
+    ``max_damping`` after a rejection.
     """
-    current = start if start is not None else linearise(state)
+    current = linearise(state)
     steps = trials = rejections = 0
     while max_steps is None or steps < max_steps:
         if max_trials is not None and trials >= max_trials:

@@ -28,6 +28,7 @@ from torch import nn
 from gtr.lie import se3_exp_torch
 from gtr.lm import KERNELS, Linearisation, levenberg_marquardt, robust_cost, robust_weights
 
+
 @dataclass
 class EdgeMatches:
     """Tracked correspondences from keyframe ``i`` to keyframe ``j`` (indices into the node list)."""
@@ -148,8 +149,9 @@ class ReprojectionGraph(nn.Module):
 def correspondence_jacobians(graph: ReprojectionGraph) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(residuals [M, 2], J_i [M, 2, 6], J_j [M, 2, 6]) at the current tangent = 0 (analytic).
 
-    With T_k = T0_k · Exp([ω, τ]) (at ξ = 0 the same first derivatives as [R(ω) | τ]): the object-frame point P = T_i⁻¹ x_i moves by dP = [P]× dω_i − dτ_i,
-    the point in camera j by R_j (dP − [P]× dω_j + dτ_j), then through the pinhole Jacobian.
+    With T_k = T0_k · Exp([ω, τ]) (at ξ = 0 the first derivatives of [R(ω) | τ]): the object-frame point
+    P = T_i⁻¹ x_i moves by dP = [P]× dω_i − dτ_i, the point in camera j by R_j (dP − [P]× dω_j + dτ_j),
+    then through the pinhole Jacobian.
     """
     rotation, translation = graph.node_matrices()
     r_i, t_i = rotation[graph.node_i], translation[graph.node_i]
