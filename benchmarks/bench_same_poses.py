@@ -8,8 +8,9 @@ git worktree under OUT and tracks every case in a process of its own (this venv'
 on ``sys.path``), with the defaults plus ``--overrides``. Cases: ``bench`` = the classic generator's
 sequences (seed 0) of ``gtr bench``; ``dev`` / ``heldout`` = the randomised protocol's sequences of the
 given seeds. Sequences are generated once under OUT/data (by this tree's generator). Prints, per case, the
-largest pose difference (rotation °, translation mm) and each revision's mean rotation / translation
-error against the ground truth (first frame aligned), then how many cases agree to 1e-6° and 1e-6 mm.
+largest pose difference (rotation °, translation mm), each revision's mean rotation / translation
+error against the ground truth (first frame aligned) and its frames/s, then how many cases agree to
+1e-6° and 1e-6 mm and the median speed ratio.
 """
 
 from __future__ import annotations
@@ -63,7 +64,8 @@ def _track(root: Path, cases_file: Path, out_file: Path, overrides: list[str]) -
     poses = {}
     for case in json.loads(cases_file.read_text()):
         start = time.perf_counter()
-        poses[case["name"]] = track_sequence(open_sequence(case["data"], check_images=False), config)["poses"]
+        tracked = track_sequence(open_sequence(case["data"], check_images=False), config)
+        poses[case["name"]], poses[f"{case['name']}__fps"] = tracked["poses"], np.float64(tracked["fps"])
         print(f"  {root.name}: {case['name']} {time.perf_counter() - start:.0f} s", flush=True)
     np.savez(out_file, **poses)
 
@@ -128,17 +130,22 @@ def main() -> None:
     from gtr.io.sequence import open_sequence
 
     print(f"\n{args.base} → {args.new or 'working tree'}, overrides {args.overrides or 'none'}, {args.frames} frames\n")
-    print("| case | max ΔR ° | max Δt mm | mean R° base → new | mean T mm base → new |")
-    print("|---|---|---|---|---|")
-    same = 0
+    print("| case | max ΔR ° | max Δt mm | mean R° base → new | mean T mm base → new | frames/s base → new |")
+    print("|---|---|---|---|---|---|")
+    same, ratios = 0, []
     for case in cases:
         a, b = results[0][case["name"]], results[1][case["name"]]
         gt = open_sequence(case["data"], check_images=False).gt_poses()
         (ra, ta), (rb, tb) = _errors(a, gt), _errors(b, gt)
         dr, dt = _difference(a, b)
         same += dr <= 1e-6 and dt <= 1e-6
-        print(f"| {case['name']} | {dr:.1e} | {dt:.1e} | {ra:.3f} → {rb:.3f} | {ta:.3f} → {tb:.3f} |")
-    print(f"\n{same} of {len(cases)} cases agree to 1e-6° and 1e-6 mm")
+        fa, fb = (float(r[f"{case['name']}__fps"]) for r in results)
+        ratios.append(fb / fa)
+        print(f"| {case['name']} | {dr:.1e} | {dt:.1e} | {ra:.3f} → {rb:.3f} | {ta:.3f} → {tb:.3f} | "
+              f"{fa:.2f} → {fb:.2f} |")
+    print(f"\n{same} of {len(cases)} cases agree to 1e-6° and 1e-6 mm; frames/s new / base: median "
+          f"×{np.median(ratios):.2f}, range ×{min(ratios):.2f}–×{max(ratios):.2f} (tracking + offline spin graph, "
+          "image decoding included; the revisions run one after the other, so run it alone)")
 
 
 if __name__ == "__main__":
