@@ -2,7 +2,7 @@
 
 Pipeline: (1) pairwise length consistency — correspondences i, j are compatible when
 | ‖a_i − a_j‖ − ‖b_i − b_j‖ | ≤ 2·noise_bound; (2) maximum clique of the compatibility graph (exact
-branch and bound on small graphs, max-degree greedy on large ones); (3) rotation by graduated
+branch and bound on small graphs, ``maximum_clique``; max-degree greedy on large ones); (3) rotation by graduated
 non-convexity with a truncated-least-squares cost (GNC-TLS) on translation-invariant measurements
 (pairwise differences inside the clique); (4) translation by component-wise median with TLS
 refinement; (5) a least-squares polish on the final inliers.
@@ -14,7 +14,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import networkx as nx
 import numpy as np
 
 from gtr.geometry import make_pose
@@ -72,11 +71,61 @@ def max_clique(adjacency: np.ndarray, exact_max_nodes: int = EXACT_CLIQUE_MAX_NO
     greedy = _greedy_clique(adjacency, degree)
     keep = np.flatnonzero(degree >= len(greedy) - 1)
     if len(keep) <= exact_max_nodes:
-        graph = nx.from_numpy_array(adjacency[np.ix_(keep, keep)].astype(np.uint8))
-        clique, _ = nx.max_weight_clique(graph, weight=None)
-        exact = keep[np.asarray(sorted(clique), np.int64)]
+        exact = keep[maximum_clique(adjacency[np.ix_(keep, keep)])]
         return exact if len(exact) >= len(greedy) else greedy
     return greedy
+
+
+def maximum_clique(adjacency: np.ndarray) -> np.ndarray:
+    """Sorted indices of a maximum clique of a symmetric bool graph (diagonal False), by exact branch and
+    bound with a greedy-colouring bound (Tavares et al.): the algorithm of networkx's
+    ``max_weight_clique(G, weight=None)``, step for step in the same order, so it returns the same clique,
+    on vertex sets held as Python-int bitsets instead of lists and graph lookups.
+
+    Vertices are taken in decreasing degree (ties in index order); every candidate list of the search is a
+    subsequence of that order, so bit ``k`` stands for the ``k``-th vertex of it and a list's first element
+    is its lowest set bit, its last the highest."""
+    n = len(adjacency)
+    order = np.argsort(-adjacency.sum(axis=1), kind="stable")
+    rank = np.empty(n, np.int64)
+    rank[order] = np.arange(n)
+    neighbours = [sum(1 << int(rank[j]) for j in np.flatnonzero(adjacency[v])) for v in order]
+    best, best_size = 0, 0
+
+    def independent_set(candidates: int) -> int:
+        """Greedy: the first candidate, then the first of those not adjacent to any taken, ..."""
+        taken = 0
+        while candidates:
+            v = (candidates & -candidates).bit_length() - 1
+            taken |= 1 << v
+            candidates &= ~(neighbours[v] | (1 << v))
+        return taken
+
+    def branching(candidates: int, target: int) -> int:
+        """The candidates left once colour classes adding up to more than ``target`` are taken out: only
+        these can lead to a clique larger than the incumbent."""
+        colours = 0
+        while candidates:
+            colour = independent_set(candidates)
+            colours += 1
+            if colours > target:
+                break
+            candidates &= ~colour
+        return candidates
+
+    def expand(clique: int, size: int, candidates: int) -> None:
+        nonlocal best, best_size
+        if size > best_size:
+            best, best_size = clique, size
+        branch = branching(candidates, best_size - size)
+        while branch:
+            v = branch.bit_length() - 1
+            branch &= ~(1 << v)
+            candidates &= ~(1 << v)
+            expand(clique | (1 << v), size + 1, candidates & neighbours[v])
+
+    expand(0, 0, (1 << n) - 1)
+    return np.sort(order[[k for k in range(n) if best >> k & 1]]).astype(np.int64)
 
 
 def _greedy_clique(adjacency: np.ndarray, degree: np.ndarray) -> np.ndarray:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from gtr.geometry import geodesic_deg, make_pose, rotation_about
-from gtr.tracking.registration import compatibility_graph, kabsch, max_clique, register
+from gtr.tracking.registration import compatibility_graph, kabsch, max_clique, maximum_clique, register
 
 
 def correspondences(n: int, outlier_ratio: float, seed: int, noise_m: float = 0.001):
@@ -56,6 +56,31 @@ def test_exact_clique_on_small_graph():
             adjacency[i, j] = i != j
     adjacency[0, 2] = adjacency[2, 0] = True
     assert max_clique(adjacency).tolist() == clique
+
+
+def test_maximum_clique_is_networkx_clique():
+    """The bitset search returns networkx's max_weight_clique(weight=None) clique itself, ties included
+    (the registration's inliers, and so every pose, depend on which of several maximum cliques is taken)."""
+    nx = pytest.importorskip("networkx")
+    rng = np.random.default_rng(7)
+    ties = 0
+    for trial in range(300):
+        n = int(rng.integers(1, 41))
+        upper = np.triu(rng.random((n, n)) < rng.uniform(0.1, 0.95), 1)
+        if trial % 3 == 0:  # planted cliques of one size: several maximum cliques tie
+            for _ in range(2):
+                members = rng.choice(n, size=min(n, 5), replace=False)
+                upper[np.ix_(members, members)] = True
+            upper = np.triu(upper, 1)
+        adjacency = upper | upper.T
+        graph = nx.from_numpy_array(adjacency.astype(np.uint8))
+        expected, size = nx.max_weight_clique(graph, weight=None)
+        found = maximum_clique(adjacency)
+        assert found.tolist() == sorted(expected), (trial, n)
+        assert np.all(adjacency[np.ix_(found, found)] | np.eye(len(found), dtype=bool)) and len(found) == size
+        ties += sum(len(c) == size for c in nx.find_cliques(graph)) > 1
+    assert ties > 100
+    assert maximum_clique(np.zeros((0, 0), bool)).tolist() == []
 
 
 def test_compatibility_graph_and_kabsch():
