@@ -6,6 +6,7 @@
     gtr eval RUN_DIR SEQ_DIR                    metrics.json of a run against a sequence's GT
     gtr convert kinect SRC DST                  slambook-style Kinect folder -> sequence layout
     gtr convert rosbag BAG DST --rgb T --depth T --info T   ROS 1 / ROS 2 bag -> sequence layout
+    gtr convert realsense BAG DST               RealSense .bag (rs-record) -> sequence layout, depth aligned
     gtr status RUN_DIR [--settings]             what the run store holds (for resuming), stage fingerprints
     gtr bench --out bench                       the benchmark table (multirun + odometry baseline)
     gtr batch --out SWEEP input=A,B tracker=auto,points   every (input x config) as its own Ray job
@@ -46,15 +47,16 @@ def _parser() -> argparse.ArgumentParser:
     ev.add_argument("sequence", type=Path, help="the sequence folder the run tracked, with annotated_poses/ "
                     "(and gt_mesh.ply for the shape metrics); writes metrics.json into the run folder")
     conv = sub.add_parser("convert", help="convert other layouts into the gtr sequence layout")
-    conv.add_argument("kind", choices=("kinect", "rosbag"),
-                      help="kinect: slambook-style folder; rosbag: a ROS 1 .bag or ROS 2 bag folder")
+    conv.add_argument("kind", choices=("kinect", "rosbag", "realsense"),
+                      help="kinect: slambook-style folder; rosbag: a ROS 1 .bag or ROS 2 bag folder; realsense: "
+                           "a RealSense .bag (rs-record, RealSense Viewer), depth aligned to colour here")
     conv.add_argument("src", type=Path, help="the folder or bag to read")
     conv.add_argument("dst", type=Path, help="the sequence folder to write")
     conv.add_argument("--rgb", help="rosbag: colour topic (sensor_msgs/Image or CompressedImage)")
     conv.add_argument("--depth", help="rosbag: depth topic registered to colour (16UC1 or 32FC1 Image)")
     conv.add_argument("--info", help="rosbag: the colour camera's sensor_msgs/CameraInfo topic")
     conv.add_argument("--max-dt-ms", type=float, default=20.0,
-                      help="rosbag: colour and depth pair only this close in header time (ms)")
+                      help="rosbag, realsense: colour and depth pair only this close in header time (ms)")
     conv.add_argument("--depth-scale", type=float, default=0.001,
                       help="rosbag: metres per unit of 16UC1 depth (0.001 = millimetres)")
     status = sub.add_parser("status", help="show what a run store holds")
@@ -89,6 +91,20 @@ def _subcommand(argv: list[str]) -> int:
                               args.depth_scale)
         print(f"wrote {done.frames} frames to {done.root} ({done.skipped} colour frame(s) without depth within "
               f"{args.max_dt_ms:g} ms skipped); no masks: add masks/ or run with first_mask=[x0,y0,x1,y1]")
+    elif args.command == "convert" and args.kind == "realsense":
+        import numpy as np
+
+        from gtr.io.realsense import convert_realsense
+
+        done, streams = convert_realsense(args.src, args.dst, args.max_dt_ms / 1000.0)
+        if np.any(np.abs(streams.distortion) > 1e-6):
+            print(f"warning: {args.src}: the colour stream reports lens distortion "
+                  f"{np.round(streams.distortion, 4).tolist()}; gtr takes it as a pinhole camera", file=sys.stderr)
+        baseline_mm = np.linalg.norm(streams.depth_to_colour[:3, 3]) * 1000.0
+        print(f"wrote {done.frames} frames to {done.root} ({done.skipped} colour frame(s) without depth within "
+              f"{args.max_dt_ms:g} ms skipped); depth units {streams.depth_units_m:g} m, depth aligned to the "
+              f"{streams.colour_size[0]}x{streams.colour_size[1]} colour camera ({baseline_mm:.1f} mm apart); "
+              "no masks: add masks/ or run with first_mask=[x0,y0,x1,y1]")
     elif args.command == "convert":
         from gtr.io.kinect import convert_kinect_folder
 
