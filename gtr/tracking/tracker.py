@@ -127,7 +127,9 @@ class OnlineTracker(CorrespondenceTracking, Relocalisation, KeyframeRefinement, 
             frame.timings["refine"] = (time.perf_counter() - mark) * 1000
             if frame.spin_blind is not None:
                 self._spin_blind = frame.spin_blind
+        mark = time.perf_counter()
         pose = self._verified(frame, pose, predicted)
+        frame.timings["checks"] = (time.perf_counter() - mark) * 1000
         complexity = float("nan")
         if is_keyframe:  # geometric complexity decides 3DGS render-and-compare
             complexity = self._frame_complexity(frame)
@@ -176,7 +178,9 @@ class OnlineTracker(CorrespondenceTracking, Relocalisation, KeyframeRefinement, 
             pose, other_visibility = self._track_against(last, frame, predicted, False)
             visibility = max(visibility, other_visibility)
         if pose is None:
+            mark = time.perf_counter()
             pose = self._relocalise(frame, predicted)
+            frame.timings["relocalise"] = (time.perf_counter() - mark) * 1000
             frame.flags |= FLAG_RELOCALISED if pose is not None else FLAG_LOST
         if pose is None:
             pose = predicted
