@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from gtr.pgo.spin_axis import axis_fit
 
@@ -33,3 +34,29 @@ def test_depth_noise_does_not_make_a_can_look_like_a_spray_but_a_nozzle_still_do
     pick = rng.choice(len(scattered), int(out.sum()), replace=False)
     scattered[pick, :2] *= (1.0 + 0.005 / 0.033)
     assert axis_fit(scattered, AXIS, 0.002) > 0.98
+
+
+def test_radius_residual_is_the_lexsort_median_bit_for_bit():
+    """The faster per-bin ordering gives the same residuals as the plain two-key lexsort, ties included."""
+    from gtr.pgo.spin_axis import perpendicular_basis, radius_residual
+
+    rng = np.random.default_rng(11)
+    for trial in range(20):
+        n = int(rng.integers(5, 3000))
+        points = rng.normal(size=(n, 3)) * [0.03, 0.03, 0.06]
+        if trial % 2:  # repeated radii: ties inside a bin
+            points[: n // 3] = points[n // 3: 2 * (n // 3)]
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        axis = (direction, rng.normal(size=3) * 0.01)
+        bin_m = float(rng.uniform(0.001, 0.01))
+        rel = points - axis[1]
+        h = rel @ direction
+        r = np.linalg.norm(rel - h[:, None] * direction, axis=1)
+        bins = np.floor((h - h.min()) / bin_m).astype(int)
+        order = np.lexsort((r, bins))
+        starts = np.searchsorted(bins[order], np.arange(bins.max() + 1))
+        ends = np.searchsorted(bins[order], np.arange(bins.max() + 1), side="right")
+        expected = r - r[order][np.clip((starts + ends - 1) // 2, 0, n - 1)][bins]
+        np.testing.assert_array_equal(radius_residual(points, axis, bin_m), expected)
+    assert perpendicular_basis(direction)[0] @ direction == pytest.approx(0.0, abs=1e-12)
