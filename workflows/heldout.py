@@ -344,11 +344,14 @@ def split_table(rows: list[dict], split: str, objects: list[str], noises: list[s
             f_median = float(np.median(fs)) if fs else None
             ious = [np.nanmedian(r["mask_IoU"]) for r in mine if r.get("mask_IoU")]
             iou = float(np.median(ious)) if ious else None
+            compared = [r for r in mine if r["sequence"] in best]
             if method in BASELINES:
                 over = ""
+            elif not compared:  # no baseline ran on these sequences (--no-baseline): nothing to count
+                over = "–"
             else:
-                worse = [r["sequence"] for r in mine if r["sequence"] in best and r["R_err_deg"] > best[r["sequence"]] + 1.0]
-                over = f"{len(worse)} of {len(mine)}"
+                worse = [r["sequence"] for r in compared if r["R_err_deg"] > best[r["sequence"]] + 1.0]
+                over = f"{len(worse)} of {len(compared)}"
             lines.append(f"| {split} | {noise} | {occluder} | {name} | {method} | {len(mine)} | {median:.2f} | "
                          f"{p90:.2f} | {worst:.2f} | {t_median:.2f} | {_fmt(cd)} | {_fmt(f_median)} | {_fmt(iou)} | {over} |")
     return "\n".join(lines)

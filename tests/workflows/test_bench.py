@@ -133,3 +133,18 @@ def test_a_cached_gtr_row_is_tied_to_the_settings_it_ran_with():
     assert defaults == settings_digest(composed_config([]))
     assert defaults != settings_digest(composed_config(["spin=off"]))
     assert defaults != settings_digest(composed_config(["refine.spin_scan_deg=4.0"]))
+
+
+def test_the_baseline_count_is_only_given_where_a_baseline_ran():
+    from workflows.heldout import BASELINES, split_table
+
+    def row(method, seq, r):
+        return {"method": method, "sequence": seq, "noise": "none", "occluder": "none", "object": "can",
+                "R_err_deg": r, "T_err_mm": 1.0}
+
+    gtr = [row("gtr", "a", 3.0), row("gtr", "b", 1.0)]
+    alone = split_table(gtr, "heldout", ["can"], ["none"], ["none"])
+    assert alone.splitlines()[-1].endswith("| – |")  # --no-baseline: nothing was compared
+    beside = split_table(gtr + [row(BASELINES[0], "a", 1.5), row(BASELINES[1], "a", 1.9)], "heldout", ["can"],
+                         ["none"], ["none"])
+    assert "| gtr | 2 |" in beside and beside.splitlines()[2].endswith("| 1 of 1 |")  # only "a" had baselines
