@@ -100,9 +100,9 @@ def read_streams(reader, bag: Path) -> RealSenseStreams:
                                           f"({extrinsics['Color'][0]} and {extrinsics['Depth'][0]})")])
     depth_sensor = STREAM.match(streams["Depth"]).group(2)
     units = None
-    for name in ("Depth Units", "Depth_Units"):
-        message = _first_message(reader, f"/device_0/sensor_{depth_sensor}/option/{name}/value") \
-            if f"/device_0/sensor_{depth_sensor}/option/{name}/value" in topics else None
+    for name in ("Depth Units", "Depth_Units"):  # librealsense writes the option's name with spaces, later with _
+        topic = f"/device_0/sensor_{depth_sensor}/option/{name}/value"
+        message = _first_message(reader, topic) if topic in topics else None
         if message is not None:
             units = float(message.data)
             break
@@ -170,9 +170,9 @@ def convert_realsense(bag: str | Path, dst: str | Path, max_dt_s: float = 0.02) 
     try:
         streams = read_streams(reader, bag)
 
-        def aligned(metres_in_units_m: np.ndarray) -> np.ndarray:
-            return align_depth_to_colour(metres_in_units_m, streams.depth_K, streams.colour_K,
-                                         streams.depth_to_colour, streams.colour_size)
+        def aligned(depth_m: np.ndarray) -> np.ndarray:
+            return align_depth_to_colour(depth_m, streams.depth_K, streams.colour_K, streams.depth_to_colour,
+                                         streams.colour_size)
 
         done = write_paired_frames(reader, bag, dst, streams.colour_topic, streams.depth_topic, max_dt_s,
                                    streams.depth_units_m, K=streams.colour_K, align_depth=aligned)
