@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from gtr.errors import Problem, SequenceError
+from gtr.geometry import make_pose, project, transform_points
 from gtr.io.rosbag import BagConversion, camera_matrix, open_bag, write_paired_frames
 
 STREAM = re.compile(r"^/device_(\d+)/sensor_(\d+)/(Color|Depth)_0/image/data$")
@@ -62,10 +63,7 @@ def _transform(message) -> np.ndarray:
     from scipy.spatial.transform import Rotation
 
     q, t = message.rotation, message.translation
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
-    T[:3, 3] = [t.x, t.y, t.z]
-    return T
+    return make_pose(Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix(), np.array([t.x, t.y, t.z]))
 
 
 def read_streams(reader, bag: Path) -> RealSenseStreams:
@@ -125,28 +123,23 @@ def align_depth_to_colour(depth_m: np.ndarray, depth_K: np.ndarray, colour_K: np
     width, height = colour_size
     v, u = np.nonzero(depth_m > 0)
     z = depth_m[v, u].astype(np.float64)
-    R, t = depth_to_colour[:3, :3], depth_to_colour[:3, 3]
 
     def into_colour(du: float, dv: float) -> np.ndarray:
         x = (u + du - depth_K[0, 2]) / depth_K[0, 0] * z
         y = (v + dv - depth_K[1, 2]) / depth_K[1, 1] * z
-        return np.stack([x, y, z], axis=1) @ R.T + t
+        return transform_points(depth_to_colour, np.stack([x, y, z], axis=1))
 
     centre = into_colour(0.0, 0.0)
     corners = [into_colour(du, dv) for du in (-0.5, 0.5) for dv in (-0.5, 0.5)]
     ok = (centre[:, 2] > 0) & np.logical_and.reduce([c[:, 2] > 0 for c in corners])
     centre, corners = centre[ok], [c[ok] for c in corners]
 
-    def pixel(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return (colour_K[0, 0] * points[:, 0] / points[:, 2] + colour_K[0, 2],
-                colour_K[1, 1] * points[:, 1] / points[:, 2] + colour_K[1, 2])
-
     # The footprint's bounding box over its four corners (a turned square: two corners would leave gaps
     # between neighbours), and the colour pixels whose centre (integer) it covers.
-    us, vs = zip(*(pixel(c) for c in corners))
+    us, vs = zip(*(project(c, colour_K).T for c in corners))
     col0, col1 = np.ceil(np.min(us, axis=0)).astype(np.int64), np.floor(np.max(us, axis=0)).astype(np.int64)
     row0, row1 = np.ceil(np.min(vs, axis=0)).astype(np.int64), np.floor(np.max(vs, axis=0)).astype(np.int64)
-    uc, vc = pixel(centre)  # a footprint narrower than a colour pixel still lands on the pixel under its centre
+    uc, vc = project(centre, colour_K).T  # a footprint narrower than a colour pixel still lands on the pixel under its centre
     thin_u, thin_v = col1 < col0, row1 < row0
     col0[thin_u] = col1[thin_u] = np.round(uc[thin_u]).astype(np.int64)
     row0[thin_v] = row1[thin_v] = np.round(vc[thin_v]).astype(np.int64)
