@@ -69,6 +69,9 @@ class SpinGraphConfig:
     min_coverage: float = 0.5         # pairs kept (near, or far ones within their gate) span at least this share of
                                       # the pure-spin keyframe intervals
     min_near_agreement: float = 0.96  # ... and this share of them lie within 3° of the solution (self-consistent print)
+    min_pairs_per_interval: float = 0.25  # ... and there are at least this many kept pairs per pure-spin keyframe
+                                          # interval: a few far pairs let through the gap-widened gate would span
+                                          # the turn alone (dev noisy bottle s1003: 4 pairs for 96 intervals, 10 → 65°)
     near_keyframes: int = 6           # pairs up to this many keyframes apart set the corrections ...
     far_gate_deg: float = 5.0         # ... farther pairs must agree within max(this,
     far_gate_per_keyframe: float = 0.3  # this × keyframes apart) + this many degrees per turning keyframe
@@ -237,6 +240,10 @@ def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig 
     result = (axis, len(measured), len(found.near) + len(found.far), found.agreement, coverage, near_agree)
     if coverage < config.min_coverage:  # a few pairs would set the rate of the whole turn
         return SpinGraphResult({}, {}, *result, declined=f"pairs span {coverage:.0%} of the turn")
+    intervals = int(np.count_nonzero(pure[1:]))
+    if len(found.near) + len(found.far) < config.min_pairs_per_interval * intervals:
+        return SpinGraphResult({}, {}, *result,
+                               declined=f"{len(found.near) + len(found.far)} pairs for {intervals} turning intervals")
     # Pairs a few keyframes apart that no one set of corrections explains: the strips' correlation read
     # something other than the print (a repeated mark, camera-fixed shading left in a banded print).
     if near_agree < config.min_near_agreement:
@@ -289,22 +296,20 @@ def _strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np
     h_lo, h_hi = np.percentile(every, 0.5), np.percentile(every, 99.5)
     n_h = max(1, int(np.ceil((h_hi - h_lo) / config.bin_m)))
     n_t = int(round(360.0 / config.bin_deg))
+    seen = [_masked_points(view, K, config.erode_px) for view in views]
+    points = [_view_axis_point(view, cam, axis_obj, config) for view, (cam, _) in zip(views, seen)]
     strips: list[_Strip | None] = []
     for k, view in enumerate(views):
-        printed = _print_image(views, k, K, axis_obj, off_axis[k], config)
+        printed = _print_image(views, k, K, points, off_axis[k], config)
         if printed is None:
             strips.append(None)
             continue
-        cam, pixels = _masked_points(view, K, config.erode_px)
+        cam, pixels = seen[k]
         if len(cam) < 50:
             strips.append(None)
             continue
         obj = transform_points(invert_pose(view.ob_in_cam), cam)
-        if config.recentre:  # the pose's translation error moves the axis off the view's own surface
-            point_k = refine_axis(obj[::7], (direction, point), config.bin_m, tilt=False)[1]
-        else:
-            point_k = point
-        rel = obj - point_k
+        rel = obj - points[k]
         h = rel @ direction
         radial = rel - h[:, None] * direction
         theta = np.degrees(np.arctan2(radial @ e2, radial @ e1)) % 360.0
@@ -371,11 +376,28 @@ def _masked_points(view: SpinView, K: np.ndarray, erode_px: int) -> tuple[np.nda
     return cam, np.stack([u, v], axis=1)
 
 
-def _print_image(views: list[SpinView], k: int, K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
+def _view_axis_point(view: SpinView, cam: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
+                     config: SpinGraphConfig) -> np.ndarray:
+    """A point of the axis where ``view``'s own surface (``cam`` [P, 3]: its masked points, camera frame)
+    puts it, in the object frame: the pose's translation error moves the axis off that surface (mm on a
+    noisy turn). ``axis_obj``'s point itself with ``recentre`` off or too few points."""
+    direction, point = axis_obj
+    if not config.recentre or len(cam) < 50:
+        return point
+    obj = transform_points(invert_pose(view.ob_in_cam), cam)
+    return refine_axis(obj[::7], (direction, point), config.bin_m, tilt=False)[1]
+
+
+def _print_image(views: list[SpinView], k: int, K: np.ndarray, axis_points: list[np.ndarray],
                  off_axis_deg: np.ndarray, config: SpinGraphConfig) -> np.ndarray | None:
     """Keyframe ``k``'s grey image divided by the median of up to ``background_views`` keyframes that
     differ from it by a pure spin (``off_axis_deg`` [n]: each keyframe's rotation from it, off the axis,
-    under ``pure_spin_deg``; spread over the sequence), locally normalised; None with too few."""
+    under ``pure_spin_deg``; spread over the sequence), locally normalised; None with too few. The
+    partners are aligned on each view's own axis point (``axis_points``, object frame,
+    :func:`_view_axis_point`), not on their poses' translations: a few millimetres of translation error
+    between them blurred the median and left camera-fixed shading that pulled the near pairs toward no
+    motion (noisy development can s1000: a −1.9° median reading on its first 40 keyframes, 0.1° so
+    aligned, session 27)."""
     view = views[k]
     partners = [j for j in range(len(views)) if j != k and off_axis_deg[j] <= config.pure_spin_deg]
     if len(partners) < config.min_background_views:
@@ -385,10 +407,11 @@ def _print_image(views: list[SpinView], k: int, K: np.ndarray, axis_obj: tuple[n
     box = mask_box(view.mask)
     if box is None:
         return None
-    direction, point = axis_obj
-    on_axis_cam = transform_points(view.ob_in_cam, point[None])
-    centre = project(on_axis_cam, K)[0]
-    shifts = [centre - project(transform_points(views[j].ob_in_cam, point[None]), K)[0] for j in partners]
+
+    def centre(j: int) -> np.ndarray:
+        return project(transform_points(views[j].ob_in_cam, axis_points[j][None]), K)[0]
+
+    shifts = [centre(k) - centre(j) for j in partners]
     background = static_background([views[j].gray for j in partners] + [view.gray], shifts + [np.zeros(2)], box)
     x0, y0, x1, y1 = box
     contrast = np.zeros(view.gray.shape, np.float32)

@@ -66,6 +66,60 @@ def test_a_spin_that_coasted_at_the_wrong_rate_is_corrected(can_views):
     assert result.corrections_deg[0] == 0.0  # the first keyframe defines the object frame
 
 
+def test_the_poses_translation_errors_do_not_misalign_the_static_shading(can_views):
+    """Each view's static shading (the median of its pure-spin partners) is aligned on the axis where each
+    partner's own surface puts it, not where its pose does: 2 mm of translation error per view (off the
+    axis, random) under the same 0.4°/frame drift is still corrected. Measured (session 27): median 1.21°,
+    worst 2.22°; with the partners aligned on their poses' translations the graph declined (near pairs 90 %
+    consistent) and left the drift (median 9.4°, worst 18.8°)."""
+    views, seq = can_views
+    truth = [v.ob_in_cam.copy() for v in views]
+    axis = symmetry_axis(views, seq.K, ON)
+    rng = np.random.default_rng(0)
+    drifted = []
+    for k, v in enumerate(views):
+        pose = v.ob_in_cam @ spin_about(axis, 0.4 * v.index)
+        if k:
+            offset = rng.normal(scale=0.002, size=3)
+            offset -= (offset @ axis[0]) * axis[0]
+            pose[:3, 3] += pose[:3, :3] @ offset
+        drifted.append(SpinView(v.index, v.gray, v.depth_m, v.mask, pose))
+    result = optimise_spin(drifted, seq.K, ON)
+    assert result.declined == "", result.declined
+    corrected = [SpinView(v.index, v.gray, v.depth_m, v.mask, result.poses.get(v.index, v.ob_in_cam))
+                 for v in drifted]
+    after = _spin_errors(corrected, truth, axis)
+    assert np.median(after) < 2.5 and after.max() < 4.0, (np.median(after), after.max())
+
+
+def test_a_turn_that_a_few_pairs_span_alone_declines_the_graph(can_views, monkeypatch):
+    """Far pairs let through the gate that widens across unmeasured stretches can span the turn on their own
+    (development noisy bottle s1003: 1 near and 3 far pairs for 96 turning intervals, all three aliased:
+    10 → 65°). Fewer kept pairs than ``min_pairs_per_interval`` per turning interval decline the graph."""
+    import gtr.pgo.spin as spin
+
+    views, seq = can_views
+    measure = spin._pair_measurements
+
+    def sparse(*args, **kwargs):
+        pairs = measure(*args, **kwargs)
+        near = [p for p in pairs if p[1] - p[0] == 2][:1]
+        tiling, end = [], 0
+        for p in sorted((p for p in pairs if p[1] - p[0] > ON.near_keyframes), key=lambda p: p[0]):
+            if p[0] >= end:  # far pairs end to end across the turn, each spanning 7–9 intervals
+                tiling.append(p)
+                end = p[1]
+        return near + tiling
+
+    monkeypatch.setattr(spin, "_pair_measurements", sparse)
+    result = optimise_spin(views, seq.K, ON)
+    assert result.poses == {} and result.declined.endswith("turning intervals"), result.declined
+    assert result.coverage >= ON.min_coverage  # the span alone would have let it run
+    looser = optimise_spin(views, seq.K, SpinGraphConfig(enabled=True, min_pairs_per_interval=0.0,
+                                                         min_coverage=0.0, min_near_agreement=0.0))
+    assert looser.declined == "", looser.declined
+
+
 def test_nothing_moves_when_the_tracker_saw_texture_or_the_graph_is_off(can_views):
     views, seq = can_views
     textured = [SpinView(v.index, v.gray, v.depth_m, v.mask, v.ob_in_cam, low_texture=False) for v in views]
