@@ -119,7 +119,8 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
         timings["spin_graph_s"] = spin["seconds"]
         timings["track_s"] -= timings["spin_graph_s"]
         if spin["declined"]:
-            log.info("spin graph: nothing corrected (%s; %.1f s)", spin["declined"], spin["seconds"])
+            log.info("spin graph: spin not corrected (%s); %d keyframes turned onto their own surface's axis "
+                     "(%.1f s)", spin["declined"], spin.get("axes_aligned", 0), spin["seconds"])
         else:
             log.info("spin graph: %d keyframes corrected (largest %.1f°; %d keyframes with a print strip, %d pairs "
                      "spanning %.0f%% of the turn; %.1f s)", spin["keyframes_moved"], spin["max_correction_deg"],

@@ -82,7 +82,8 @@ def correct_spin_offline(store: RunStore, config: TrackerConfig) -> dict:
     """The spin graph (``spin=on``, :mod:`gtr.pgo.spin`) over the stored keyframes: rewrite every frame
     relative to its corrected keyframe, unmark the reconstruction stages built from the old poses, and mark
     the stage done; returns ``{"keyframes_moved", "max_correction_deg", "measured", "pairs", "coverage",
-    "near_agreement", "declined", "seconds"}`` (``declined``: why nothing moved, "" when it ran)."""
+    "near_agreement", "declined", "axes_aligned", "seconds"}`` (``declined``: why the spin was not corrected,
+    "" when it was; ``axes_aligned``: keyframes turned onto their own surface's axis, moved even then)."""
     start = time.perf_counter()
     results = [store.result(i) for i in range(store.n_frames)]
     keyframes = [i for i in range(store.n_frames) if results[i].keyframe]
@@ -95,6 +96,7 @@ def correct_spin_offline(store: RunStore, config: TrackerConfig) -> dict:
     info = {"keyframes_moved": len(found.poses), "max_correction_deg": round(found.max_correction_deg, 2),
             "measured": found.measured, "pairs": found.pairs, "coverage": round(found.coverage, 2),
             "near_agreement": round(found.near_agreement, 3), "declined": found.declined,
+            "axes_aligned": found.axes_aligned,
             "seconds": round(time.perf_counter() - start, 3)}
     store.mark_stage_done(SPIN_GRAPH_STAGE, info)
     return info

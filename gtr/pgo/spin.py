@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from gtr.geometry import invert_pose, project, transform_points
+from gtr.geometry import invert_pose, make_pose, project, transform_points
 from gtr.tracking.direct import GeometricTarget, blind_rotation_axis
 from gtr.tracking.object_model import ObjectModel, frame_cloud
 from gtr.tracking.print_image import mask_box, static_background
@@ -82,6 +82,8 @@ class SpinGraphConfig:
     hold_weight: float = 1.0          # constant-correction prior where the keyframe is not a pure spin
     kernel_deg: tuple[float, ...] = (60.0, 30.0, 15.0, 8.0, 4.0, 2.0)   # graduated Cauchy scales
     min_measured: int = 3             # keyframes with a print strip needed to do anything
+    align_axes: bool = True           # before the spin: each keyframe turned so that its pose's axis lies on the axis
+    align_min_deg: float = 1.0        # its own mantle shows, where the two differ by more than this (session 27)
 
     def __post_init__(self) -> None:
         if self.rate_of not in ("turn", "correction"):
@@ -118,7 +120,9 @@ class SpinGraphResult:
     agreement: float = 0.0                # share of all measured pairs within 3° of the solution
     coverage: float = 0.0                 # share of the pure-spin keyframe intervals inside a kept pair
     near_agreement: float = 0.0           # share of the near pairs within 3° of the solution
-    declined: str = ""                    # why nothing moved ("" when it ran)
+    declined: str = ""                    # why the spin was not corrected ("" when it ran)
+    axes_aligned: int = 0                 # keyframes turned onto their own surface's axis (in ``poses`` even when
+                                          # the spin was declined)
 
     @property
     def max_correction_deg(self) -> float:
@@ -216,6 +220,71 @@ def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig 
     axis = symmetry_axis(views, K, config)
     if axis is None:
         return SpinGraphResult({}, {}, None, 0, 0, declined="not a surface of revolution")
+    tracked = {v.index: v.ob_in_cam for v in views}
+    if config.align_axes:
+        views = aligned_to_own_axes(views, K, axis, config)
+    result = _spin_corrections(views, K, axis, config)
+    poses = {v.index: result.poses.get(v.index, v.ob_in_cam) for v in views}
+    result.axes_aligned = sum(v.ob_in_cam is not tracked[v.index] for v in views)
+    result.poses = {i: pose for i, pose in poses.items() if pose is not tracked[i]}
+    return result
+
+
+def aligned_to_own_axes(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
+                        config: SpinGraphConfig) -> list[SpinView]:
+    """The views with each pose turned (about its axis point, camera frame, the smallest rotation) so that the
+    object-frame axis lies where the view's own mantle puts it (its 2 mm cloud, axis re-fitted with tilt),
+    where the two differ by more than ``align_min_deg``. The object-frame axis is the one keyframe 0's
+    mantle shows (keyframe 0 defines the object frame). A surface of revolution shows its axis in every
+    view to a few tenths of a degree (noisy development can s1000: 0.04–0.55° from the truth on 18
+    keyframes), where the tracker's noisy poses had drifted 2–9° off it by the tilt."""
+    direction, point = axis_obj
+    measured = [_own_axis_direction(view, K, (direction, point), config) for view in views]
+    if measured[0] is None:
+        return views
+    target = views[0].ob_in_cam[:3, :3].T @ measured[0]
+    target *= np.sign(target @ direction) / np.linalg.norm(target)
+    out = []
+    for view, seen in zip(views, measured):
+        pose = view.ob_in_cam
+        carried = pose[:3, :3] @ target
+        turn = None if seen is None else _turn_between(carried, seen * np.sign(seen @ carried))
+        if turn is None or np.degrees(np.linalg.norm(turn)) <= config.align_min_deg:
+            out.append(view)
+            continue
+        centre = pose[:3, :3] @ point + pose[:3, 3]
+        moved = make_pose(Rotation.from_rotvec(turn).as_matrix(), centre)
+        out.append(SpinView(view.index, view.gray, view.depth_m, view.mask,
+                            moved @ make_pose(np.eye(3), -centre) @ pose, view.low_texture))
+    return out
+
+
+def _own_axis_direction(view: SpinView, K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
+                        config: SpinGraphConfig) -> np.ndarray | None:
+    """The axis direction (camera frame) that ``view``'s own mantle shows, re-fitted from the one its pose
+    carries; None with under 200 mantle points."""
+    cloud = frame_cloud(view.depth_m, K, view.mask, 0.002)
+    points, normals = np.asarray(cloud.points), np.asarray(cloud.normals)
+    rotation, translation = view.ob_in_cam[:3, :3], view.ob_in_cam[:3, 3]
+    carried = (rotation @ axis_obj[0], rotation @ axis_obj[1] + translation)
+    side = np.abs(normals @ carried[0]) < 0.5 if len(points) else np.zeros(0, bool)
+    if side.sum() < 200:
+        return None
+    return refine_axis(points[side][::4], carried, config.bin_m)[0]
+
+
+def _turn_between(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """The rotation vector of the smallest rotation taking unit ``a`` onto unit ``b``; None when parallel."""
+    cross = np.cross(a, b)
+    sine = np.linalg.norm(cross)
+    if sine < 1e-12:
+        return None
+    return cross / sine * np.arctan2(sine, float(a @ b))
+
+
+def _spin_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndarray, np.ndarray],
+                      config: SpinGraphConfig) -> SpinGraphResult:
+    """The spin part of :func:`optimise_spin` about ``axis`` (object frame), from the views' poses."""
     about, off_axis = _spin_table(views, axis[0])
     strips = _strips(views, K, axis, off_axis, config)
     measured = [i for i, s in enumerate(strips) if s is not None]

@@ -92,6 +92,37 @@ def test_the_poses_translation_errors_do_not_misalign_the_static_shading(can_vie
     assert np.median(after) < 2.5 and after.max() < 4.0, (np.median(after), after.max())
 
 
+def test_each_keyframes_axis_is_turned_onto_the_one_its_own_mantle_shows(can_views):
+    """Poses swung 2–5° off the axis (the drift of a noisy tracker in the tilt) come back onto the axis each
+    view's own surface shows; a swing under ``align_min_deg`` is left alone. Measured (session 27): median
+    0.13°, worst 0.28° from the truth after, from 2–5° before."""
+    from gtr.pgo.spin import aligned_to_own_axes
+
+    views, seq = can_views
+    axis = symmetry_axis(views, seq.K, ON)
+    rng = np.random.default_rng(1)
+    swung = [views[0]]
+    for v in views[1:]:
+        pose = v.ob_in_cam
+        centre = pose[:3, :3] @ axis[1] + pose[:3, 3]
+        off = np.cross(pose[:3, :3] @ axis[0], rng.normal(size=3))
+        turn = Rotation.from_rotvec(off / np.linalg.norm(off) * np.radians(rng.uniform(2.0, 5.0))).as_matrix()
+        moved = np.eye(4)
+        moved[:3, :3], moved[:3, 3] = turn, centre - turn @ centre
+        swung.append(SpinView(v.index, v.gray, v.depth_m, v.mask, moved @ pose))
+
+    def off_axis_deg(vs):
+        return np.array([np.degrees(np.arccos(np.clip(abs((a.ob_in_cam[:3, :3] @ axis[0]) @
+                                                         (t.ob_in_cam[:3, :3] @ axis[0])), -1, 1)))
+                         for a, t in zip(vs, views)])
+
+    before, after = off_axis_deg(swung), off_axis_deg(aligned_to_own_axes(swung, seq.K, axis, ON))
+    assert before[1:].min() > 1.9
+    assert np.median(after) < 0.3 and after.max() < 0.6, (np.median(after), after.max())
+    untouched = aligned_to_own_axes(swung, seq.K, axis, SpinGraphConfig(align_min_deg=6.0))
+    assert all(a is b for a, b in zip(untouched, swung))
+
+
 def test_a_turn_that_a_few_pairs_span_alone_declines_the_graph(can_views, monkeypatch):
     """Far pairs let through the gate that widens across unmeasured stretches can span the turn on their own
     (development noisy bottle s1003: 1 near and 3 far pairs for 96 turning intervals, all three aliased:
