@@ -161,21 +161,29 @@ def surface_of_revolution_fit(views: list[SpinView], K: np.ndarray, axis_obj: tu
     by its pose and re-fitted to that surface. One view's surface carries no pose error, so neither a badly
     tracked turn (which smears the fused model) nor depth noise changes it: only the shape does (dev cans
     and bottles 1.00, sprays 0.96–0.99, both noise levels, session 24)."""
-    direction, point = axis_obj
     fits = []
     for view in views[::max(1, len(views) // config.axis_fit_views)]:
-        cloud = frame_cloud(view.depth_m, K, view.mask, 0.002)
-        points, normals = np.asarray(cloud.points), np.asarray(cloud.normals)
-        rotation, translation = view.ob_in_cam[:3, :3], view.ob_in_cam[:3, 3]
-        axis_cam = (rotation @ direction, rotation @ point + translation)
-        side = np.abs(normals @ axis_cam[0]) < 0.5
-        if side.sum() < 200:
-            continue
-        # Re-fitted on every 4th point: twice as fast, the fit within 0.004 of all points' on the dev sprays.
-        axis_cam = refine_axis(points[side][::4], axis_cam, config.bin_m)
-        fits.append(axis_fit(points[side], axis_cam, config.bin_m, cell_m=config.axis_fit_cell_m,
-                             sector_deg=config.axis_fit_sector_deg))
+        mantle = _own_mantle(view, K, axis_obj, config)
+        if mantle is not None:
+            fits.append(axis_fit(mantle[0], mantle[1], config.bin_m, cell_m=config.axis_fit_cell_m,
+                                 sector_deg=config.axis_fit_sector_deg))
     return float(np.median(fits)) if fits else 0.0
+
+
+def _own_mantle(view: SpinView, K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray], config: SpinGraphConfig
+                ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None:
+    """``view``'s own mantle (its 2 mm cloud's points whose normals lie off the axis, camera frame) and the
+    axis (direction, point; camera frame) re-fitted with tilt to it from the one its pose carries; None
+    with under 200 mantle points."""
+    cloud = frame_cloud(view.depth_m, K, view.mask, 0.002)
+    points, normals = np.asarray(cloud.points), np.asarray(cloud.normals)
+    rotation, translation = view.ob_in_cam[:3, :3], view.ob_in_cam[:3, 3]
+    carried = (rotation @ axis_obj[0], rotation @ axis_obj[1] + translation)
+    side = np.abs(normals @ carried[0]) < 0.5 if len(points) else np.zeros(0, bool)
+    if side.sum() < 200:
+        return None
+    # Re-fitted on every 4th point: twice as fast, the fit within 0.004 of all points' on the dev sprays.
+    return points[side], refine_axis(points[side][::4], carried, config.bin_m)
 
 
 def spin_unmeasured(flags: int, config: SpinGraphConfig) -> bool:
@@ -239,7 +247,8 @@ def aligned_to_own_axes(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np
     view to a few tenths of a degree (noisy development can s1000: 0.04–0.55° from the truth on 18
     keyframes), where the tracker's noisy poses had drifted 2–9° off it by the tilt."""
     direction, point = axis_obj
-    measured = [_own_axis_direction(view, K, (direction, point), config) for view in views]
+    mantles = [_own_mantle(view, K, axis_obj, config) for view in views]
+    measured = [None if mantle is None else mantle[1][0] for mantle in mantles]
     if measured[0] is None:
         return views
     target = views[0].ob_in_cam[:3, :3].T @ measured[0]
@@ -257,20 +266,6 @@ def aligned_to_own_axes(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np
         out.append(SpinView(view.index, view.gray, view.depth_m, view.mask,
                             moved @ make_pose(np.eye(3), -centre) @ pose, view.low_texture))
     return out
-
-
-def _own_axis_direction(view: SpinView, K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
-                        config: SpinGraphConfig) -> np.ndarray | None:
-    """The axis direction (camera frame) that ``view``'s own mantle shows, re-fitted from the one its pose
-    carries; None with under 200 mantle points."""
-    cloud = frame_cloud(view.depth_m, K, view.mask, 0.002)
-    points, normals = np.asarray(cloud.points), np.asarray(cloud.normals)
-    rotation, translation = view.ob_in_cam[:3, :3], view.ob_in_cam[:3, 3]
-    carried = (rotation @ axis_obj[0], rotation @ axis_obj[1] + translation)
-    side = np.abs(normals @ carried[0]) < 0.5 if len(points) else np.zeros(0, bool)
-    if side.sum() < 200:
-        return None
-    return refine_axis(points[side][::4], carried, config.bin_m)[0]
 
 
 def _turn_between(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
