@@ -33,6 +33,8 @@ from gtr.pgo.spin_axis import axis_fit, perpendicular_basis, refine_axis, spin_a
 from gtr.pgo.spin_solve import solve_corrections
 from gtr.results import FLAG_LOST, FLAG_LOW_TEXTURE
 
+_MANTLE_XTOL = 1e-3   # refine_axis's step tolerance on one view's surface (see its docstring)
+
 
 @dataclass(frozen=True)
 class SpinGraphConfig:
@@ -182,8 +184,9 @@ def _own_mantle(view: SpinView, K: np.ndarray, axis_obj: tuple[np.ndarray, np.nd
     side = np.abs(normals @ carried[0]) < 0.5 if len(points) else np.zeros(0, bool)
     if side.sum() < 200:
         return None
-    # Re-fitted on every 4th point: twice as fast, the fit within 0.004 of all points' on the dev sprays.
-    return points[side], refine_axis(points[side][::4], carried, config.bin_m)
+    # Every point, to a loose step tolerance: every 4th point to 1e-8 took twice as long and put the axis
+    # 0.27° (median) from the truth instead of 0.08°, and sometimes 7–55° off (noisy held out, session 28).
+    return points[side], refine_axis(points[side], carried, config.bin_m, xtol=_MANTLE_XTOL)
 
 
 def spin_unmeasured(flags: int, config: SpinGraphConfig) -> bool:
@@ -449,7 +452,7 @@ def _view_axis_point(view: SpinView, cam: np.ndarray, axis_obj: tuple[np.ndarray
     if not config.recentre or len(cam) < 50:
         return point
     obj = transform_points(invert_pose(view.ob_in_cam), cam)
-    return refine_axis(obj[::7], (direction, point), config.bin_m, tilt=False)[1]
+    return refine_axis(obj[::7], (direction, point), config.bin_m, tilt=False, xtol=_MANTLE_XTOL)[1]
 
 
 def _print_image(views: list[SpinView], k: int, K: np.ndarray, axis_points: list[np.ndarray],

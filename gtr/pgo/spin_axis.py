@@ -65,11 +65,13 @@ def perpendicular_basis(direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return e1, np.cross(direction, e1)
 
 
-def refine_axis(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: float, tilt: bool = True
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def refine_axis(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: float, tilt: bool = True,
+                xtol: float = 1e-8) -> tuple[np.ndarray, np.ndarray]:
     """The axis that makes the model's radius a function of the height alone: robust least squares over
     the axis tilt (2) and offset (2), the radius profile re-fitted per height bin at every step. The
-    normals' axis is ~1 mm off; a 1 mm offset skews the unwrapped angle by ~2° on a 3 cm radius."""
+    normals' axis is ~1 mm off; a 1 mm offset skews the unwrapped angle by ~2° on a 3 cm radius.
+    ``xtol`` is scipy's relative step tolerance: 1e-3 ends the fit of one view's mantle in about a third
+    of the steps, within 0.04° and 0.05 mm of the 1e-8 fit (noisy can, bottle, spray, session 28)."""
     from scipy.optimize import least_squares
 
     direction, point = axis
@@ -85,7 +87,8 @@ def refine_axis(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: 
         return radius_residual(points, axis_of(x), bin_m)
 
     scale = [0.01, 0.01, 0.001, 0.001] if tilt else [0.001, 0.001]
-    fit = least_squares(residual, np.zeros(len(scale)), loss="cauchy", f_scale=bin_m / 2, x_scale=scale)
+    fit = least_squares(residual, np.zeros(len(scale)), loss="cauchy", f_scale=bin_m / 2, x_scale=scale,
+                        xtol=xtol)
     return axis_of(fit.x)
 
 

@@ -135,12 +135,18 @@ def test_a_turn_that_a_few_pairs_span_alone_declines_the_graph(can_views, monkey
     def sparse(*args, **kwargs):
         pairs = measure(*args, **kwargs)
         near = [p for p in pairs if p[1] - p[0] == 2][:1]
-        tiling, end = [], 0
-        for p in sorted((p for p in pairs if p[1] - p[0] > ON.near_keyframes), key=lambda p: p[0]):
-            if p[0] >= end:  # far pairs end to end across the turn, each spanning 7–9 intervals
-                tiling.append(p)
-                end = p[1]
-        return near + tiling
+        far = [p for p in pairs if p[1] - p[0] > ON.near_keyframes]
+        tiling, end = [], -1
+        while True:  # the fewest far pairs (7–9 intervals each) that span what all far pairs span
+            over = [p for p in far if p[0] <= end < p[1]]
+            if not over:
+                later = [p for p in far if p[0] > end]
+                if not later:
+                    return near + tiling
+                first = min(p[0] for p in later)
+                over = [p for p in later if p[0] == first]
+            tiling.append(max(over, key=lambda p: p[1]))
+            end = tiling[-1][1]
 
     monkeypatch.setattr(spin, "_pair_measurements", sparse)
     result = optimise_spin(views, seq.K, ON)
