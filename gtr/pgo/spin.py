@@ -34,6 +34,8 @@ from gtr.pgo.spin_solve import solve_corrections
 from gtr.results import FLAG_LOST, FLAG_LOW_TEXTURE
 
 _MANTLE_XTOL = 1e-3   # refine_axis's step tolerance on one view's surface (see its docstring)
+# One view's mantle points (camera frame) and the axis (direction, point; camera frame) re-fitted to them.
+_Mantle = tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None
 
 
 @dataclass(frozen=True)
@@ -131,10 +133,11 @@ class SpinGraphResult:
         return max((abs(v) for v in self.corrections_deg.values()), default=0.0)
 
 
-def symmetry_axis(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig
-                  ) -> tuple[np.ndarray, np.ndarray] | None:
+def symmetry_axis(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig,
+                  mantles: dict[int, _Mantle] | None = None) -> tuple[np.ndarray, np.ndarray] | None:
     """The rotation about which the fused keyframe model (object frame) has no geometry, as (unit direction,
-    point), or None when the model constrains every rotation (not axis-symmetric)."""
+    point), or None when the model constrains every rotation (not axis-symmetric). ``mantles`` (by view
+    position) keeps the keyframes' own mantles the surface-of-revolution test measured about that axis."""
     model = ObjectModel(config.voxel_m)
     step = max(1, len(views) // 24)
     for view in views[::step]:
@@ -151,21 +154,22 @@ def symmetry_axis(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig
     if side.sum() < 100:
         return None
     axis = refine_axis(model.points[side], axis, config.bin_m)
-    if config.min_axis_fit > 0 and surface_of_revolution_fit(views, K, axis, config) < config.min_axis_fit:
+    if config.min_axis_fit > 0 and surface_of_revolution_fit(views, K, axis, config, mantles) < config.min_axis_fit:
         return None  # not a surface of revolution (a nozzle, a hood, a handle): the strips would be skewed
     return axis
 
 
 def surface_of_revolution_fit(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
-                              config: SpinGraphConfig) -> float:
+                              config: SpinGraphConfig, mantles: dict[int, _Mantle] | None = None) -> float:
     """Median over every (n // ``axis_fit_views``)-th keyframe (12–23 of them at the default; all when fewer)
     of ``axis_fit`` on each keyframe's own mantle (2 mm cloud, camera frame), about the axis carried there
     by its pose and re-fitted to that surface. One view's surface carries no pose error, so neither a badly
     tracked turn (which smears the fused model) nor depth noise changes it: only the shape does (dev cans
     and bottles 1.00, sprays 0.96–0.99, both noise levels, session 24)."""
     fits = []
-    for view in views[::max(1, len(views) // config.axis_fit_views)]:
-        mantle = _own_mantle(view, K, axis_obj, config)
+    mantles = {} if mantles is None else mantles
+    for k in range(0, len(views), max(1, len(views) // config.axis_fit_views)):
+        mantle = mantles[k] = _own_mantle(views[k], K, axis_obj, config)
         if mantle is not None:
             fits.append(axis_fit(mantle[0], mantle[1], config.bin_m, cell_m=config.axis_fit_cell_m,
                                  sector_deg=config.axis_fit_sector_deg))
@@ -173,7 +177,7 @@ def surface_of_revolution_fit(views: list[SpinView], K: np.ndarray, axis_obj: tu
 
 
 def _own_mantle(view: SpinView, K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray], config: SpinGraphConfig
-                ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None:
+                ) -> _Mantle:
     """``view``'s own mantle (its 2 mm cloud's points whose normals lie off the axis, camera frame) and the
     axis (direction, point; camera frame) re-fitted with tilt to it from the one its pose carries; None
     with under 200 mantle points."""
@@ -228,12 +232,13 @@ def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig 
     reason = declined_by_flags([v.low_texture for v in views], config)
     if reason:
         return SpinGraphResult({}, {}, None, 0, 0, declined=reason)
-    axis = symmetry_axis(views, K, config)
+    mantles: dict[int, _Mantle] = {}
+    axis = symmetry_axis(views, K, config, mantles)
     if axis is None:
         return SpinGraphResult({}, {}, None, 0, 0, declined="not a surface of revolution")
     tracked = {v.index: v.ob_in_cam for v in views}
     if config.align_axes:
-        views = aligned_to_own_axes(views, K, axis, config)
+        views = aligned_to_own_axes(views, K, axis, config, mantles)
     result = _spin_corrections(views, K, axis, config)
     poses = {v.index: result.poses.get(v.index, v.ob_in_cam) for v in views}
     result.axes_aligned = sum(v.ob_in_cam is not tracked[v.index] for v in views)
@@ -242,16 +247,18 @@ def optimise_spin(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig 
 
 
 def aligned_to_own_axes(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
-                        config: SpinGraphConfig) -> list[SpinView]:
+                        config: SpinGraphConfig, mantles: dict[int, _Mantle] | None = None) -> list[SpinView]:
     """The views with each pose turned (about its axis point, camera frame, the smallest rotation) so that the
     object-frame axis lies where the view's own mantle puts it (its 2 mm cloud, axis re-fitted with tilt),
     where the two differ by more than ``align_min_deg``. The object-frame axis is the one keyframe 0's
     mantle shows (keyframe 0 defines the object frame). A surface of revolution shows its axis in every
     view to a few tenths of a degree (noisy development can s1000: 0.04–0.55° from the truth on 18
-    keyframes), where the tracker's noisy poses had drifted 2–9° off it by the tilt."""
+    keyframes), where the tracker's noisy poses had drifted 2–9° off it by the tilt. ``mantles`` (by view
+    position): mantles already measured about ``axis_obj`` (:func:`symmetry_axis` fills it), not re-read."""
     direction, point = axis_obj
-    mantles = [_own_mantle(view, K, axis_obj, config) for view in views]
-    measured = [None if mantle is None else mantle[1][0] for mantle in mantles]
+    known = mantles or {}   # those the surface-of-revolution test measured about the same axis
+    own = [known[k] if k in known else _own_mantle(view, K, axis_obj, config) for k, view in enumerate(views)]
+    measured = [None if mantle is None else mantle[1][0] for mantle in own]
     if measured[0] is None:
         return views
     target = views[0].ob_in_cam[:3, :3].T @ measured[0]
