@@ -29,7 +29,7 @@ from gtr.geometry import invert_pose, make_pose, project, transform_points
 from gtr.tracking.direct import GeometricTarget, blind_rotation_axis
 from gtr.tracking.object_model import ObjectModel, frame_cloud
 from gtr.tracking.print_image import mask_box, static_background
-from gtr.pgo.spin_axis import axis_fit, perpendicular_basis, refine_axis, spin_about, wrap_deg
+from gtr.pgo.spin_axis import axis_fit, perpendicular_basis, radius_residual, refine_axis, spin_about, wrap_deg
 from gtr.pgo.spin_solve import solve_corrections
 from gtr.results import FLAG_LOST, FLAG_LOW_TEXTURE
 
@@ -58,6 +58,9 @@ class SpinGraphConfig:
     min_facing: float = 0.35          # pixels whose surface faces the camera at least this much (cos)
     erode_px: int = 3                 # away from the silhouette
     recentre: bool = True             # each keyframe's axis offset fitted to its own surface
+    max_row_off_profile: float = 0.1  # strip rows (heights) where more than this share of the keyframes' surface
+                                      # lies off the radius profile are left out (a nozzle, a hood; 1 = keep all),
+                                      # unless the graph then declines: then it runs again on every row
     trim_deg: float = 8.0             # drop the strip's first and last degrees in angle
     max_off_axis_share: float = 0.5   # ... and, for the constant-rate prior, at most this share of the turn
     pure_spin_deg: float = 3.0        # keyframes differing by a rotation about the axis up to this off-axis part
@@ -127,6 +130,7 @@ class SpinGraphResult:
     declined: str = ""                    # why the spin was not corrected ("" when it ran)
     axes_aligned: int = 0                 # keyframes turned onto their own surface's axis (in ``poses`` even when
                                           # the spin was declined)
+    rows_left_out: int = 0                # strip rows (heights) off the surface of revolution the result did not use
 
     @property
     def max_correction_deg(self) -> float:
@@ -289,9 +293,24 @@ def _turn_between(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
 
 def _spin_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndarray, np.ndarray],
                       config: SpinGraphConfig) -> SpinGraphResult:
-    """The spin part of :func:`optimise_spin` about ``axis`` (object frame), from the views' poses."""
+    """The spin part of :func:`optimise_spin` about ``axis`` (object frame), from the views' poses: on the
+    strip rows where the object is a surface of revolution (``max_row_off_profile``); where that declines
+    and rows were left out, again on every row (what a few off-profile rows read is better than nothing:
+    noisy development spray s1003, 102° tracked, needs its nozzle rows to find pairs at all)."""
     about, off_axis = _spin_table(views, axis[0])
-    strips = _strips(views, K, axis, off_axis, config)
+    if config.max_row_off_profile < 1:
+        strips, left_out = _strips(views, K, axis, off_axis, config, revolved_only=True)
+        result = _corrections_from(views, strips, about, off_axis, axis, config)
+        result.rows_left_out = left_out
+        if not result.declined or not left_out:
+            return result
+    strips, _ = _strips(views, K, axis, off_axis, config, revolved_only=False)
+    return _corrections_from(views, strips, about, off_axis, axis, config)
+
+
+def _corrections_from(views: list[SpinView], strips: list[_Strip | None], about: np.ndarray, off_axis: np.ndarray,
+                      axis: tuple[np.ndarray, np.ndarray], config: SpinGraphConfig) -> SpinGraphResult:
+    """:func:`_spin_corrections` from the keyframes' strips (``_spin_table``'s ``about`` / ``off_axis``)."""
     measured = [i for i, s in enumerate(strips) if s is not None]
     if config.static_template and len(measured) >= config.min_background_views:
         _remove_static_template(strips, measured, about, config)
@@ -356,7 +375,10 @@ def _turning(about_deg: float, off_axis_deg: float, tol_deg: float, max_share: f
 
 
 def _strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray], off_axis: np.ndarray,
-            config: SpinGraphConfig) -> list[_Strip | None]:
+             config: SpinGraphConfig, revolved_only: bool = False) -> tuple[list[_Strip | None], int]:
+    """Every keyframe's unwrapped print strip (None where it has none) and how many height rows were left
+    out as off the surface of revolution (``revolved_only``: :func:`_revolved_rows`; each keyframe's axis
+    offset is then re-fitted on those rows alone, as a nozzle pulls it by millimetres)."""
     direction, point = axis_obj
     e1, e2 = perpendicular_basis(direction)
     heights = []
@@ -365,13 +387,19 @@ def _strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np
         if len(cam):
             heights.append(((transform_points(invert_pose(view.ob_in_cam), cam) - point) @ direction))
     if not heights:
-        return [None] * len(views)
+        return [None] * len(views), 0
     every = np.concatenate(heights)
     h_lo, h_hi = np.percentile(every, 0.5), np.percentile(every, 99.5)
     n_h = max(1, int(np.ceil((h_hi - h_lo) / config.bin_m)))
     n_t = int(round(360.0 / config.bin_deg))
     seen = [_masked_points(view, K, config.erode_px) for view in views]
     points = [_view_axis_point(view, cam, axis_obj, config) for view, (cam, _) in zip(views, seen)]
+    revolved = np.ones(n_h, bool)
+    if revolved_only:
+        revolved = _revolved_rows(views, seen, points, direction, h_lo, n_h, config)
+        if config.recentre and not revolved.all():
+            points = [_revolved_axis_point(view, cam, point_k, direction, revolved, h_lo, config)
+                      for view, (cam, _), point_k in zip(views, seen, points)]
     strips: list[_Strip | None] = []
     for k, view in enumerate(views):
         printed = _print_image(views, k, K, points, off_axis[k], config)
@@ -393,6 +421,7 @@ def _strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np
         row = np.floor((h - h_lo) / config.bin_m).astype(int)
         col = np.floor(theta / config.bin_deg).astype(int) % n_t
         keep = (facing >= config.min_facing) & (row >= 0) & (row < n_h)
+        keep[keep] = revolved[row[keep]]
         flat = row[keep] * n_t + col[keep]
         value = printed[pixels[keep, 1], pixels[keep, 0]].astype(np.float64)
         total = np.bincount(flat, weights=value, minlength=n_h * n_t).reshape(n_h, n_t)
@@ -406,7 +435,60 @@ def _strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np
         row_mean = mean.sum(1, keepdims=True) / np.maximum(valid.sum(1, keepdims=True), 1)
         values = np.where(valid, mean - row_mean, 0.0)  # a band running round the axis says nothing
         strips.append(_Strip(values.astype(np.float32), valid.astype(np.float32)))
-    return strips
+    return strips, int(np.count_nonzero(~revolved))
+
+
+def _revolved_rows(views: list[SpinView], seen: list[tuple[np.ndarray, np.ndarray]], points: list[np.ndarray],
+                   direction: np.ndarray, h_lo: float, n_h: int, config: SpinGraphConfig) -> np.ndarray:
+    """[n_h] bool: the strip rows (``bin_m`` heights from ``h_lo`` along ``direction``, object frame) where the
+    object is a surface of revolution. On every (n // ``axis_fit_views``)-th keyframe its masked points
+    (``seen``) about its own axis point (``points``) are counted in cells of ``axis_fit_cell_m`` along the
+    axis × ``axis_fit_sector_deg`` around it, as :func:`axis_fit` does; a cell whose median radius
+    residual exceeds 1.5 mm is off the profile. A row is kept where at most ``max_row_off_profile`` of its
+    cells' points, over those keyframes, are off. A spray's nozzle and hood turn with the object but are
+    lit and shadowed as no surface of revolution is: with the truth's poses their rows read the pairs
+    1–2° toward "not turning" (noisy development sprays s1002, s1005), the rows below 0.07°."""
+    e1, e2 = perpendicular_basis(direction)
+    per_cell = max(1, int(round(config.axis_fit_cell_m / config.bin_m)))
+    n_sectors = int(np.ceil(360.0 / config.axis_fit_sector_deg))
+    off = np.zeros(n_h)
+    total = np.zeros(n_h)
+    for k in range(0, len(views), max(1, len(views) // config.axis_fit_views)):
+        cam = seen[k][0]
+        if len(cam) < 50:
+            continue
+        rel = transform_points(invert_pose(views[k].ob_in_cam), cam) - points[k]
+        row = np.floor((rel @ direction - h_lo) / config.bin_m).astype(int)
+        inside = (row >= 0) & (row < n_h)
+        rel, row = rel[inside], row[inside]
+        residual = radius_residual(rel, (direction, np.zeros(3)), config.bin_m)
+        sector = (np.degrees(np.arctan2(rel @ e2, rel @ e1)) % 360.0 // config.axis_fit_sector_deg).astype(int)
+        cell = (row // per_cell) * n_sectors + sector
+        order = np.argsort(cell, kind="stable")
+        cells, start, count = np.unique(cell[order], return_index=True, return_counts=True)
+        median = np.array([np.median(residual[order][a:a + n]) for a, n in zip(start, count)])
+        bad = (count >= 8) & (np.abs(median) > 0.0015)
+        full = count >= 8
+        cell_row = cells // n_sectors
+        for rows_of, weight in ((off, bad), (total, full)):
+            np.add.at(rows_of, np.clip(cell_row * per_cell, 0, n_h - 1), count * weight)
+    cell_off = off[::per_cell] / np.maximum(total[::per_cell], 1)
+    return np.repeat(cell_off <= config.max_row_off_profile, per_cell)[:n_h]
+
+
+def _revolved_axis_point(view: SpinView, cam: np.ndarray, point: np.ndarray, direction: np.ndarray,
+                         revolved: np.ndarray, h_lo: float, config: SpinGraphConfig) -> np.ndarray:
+    """:func:`_view_axis_point` re-fitted from ``point`` on ``view``'s masked points (``cam``, camera frame)
+    in the ``revolved`` rows alone; ``point`` with under 50 of them."""
+    if len(cam) < 50:
+        return point
+    obj = transform_points(invert_pose(view.ob_in_cam), cam)
+    row = np.floor(((obj - point) @ direction - h_lo) / config.bin_m).astype(int)
+    inside = (row >= 0) & (row < len(revolved))
+    inside[inside] = revolved[row[inside]]
+    if inside.sum() < 50:
+        return point
+    return refine_axis(obj[inside][::7], (direction, point), config.bin_m, tilt=False, xtol=_MANTLE_XTOL)[1]
 
 
 def _roll_any(grid: np.ndarray, reach: int) -> np.ndarray:

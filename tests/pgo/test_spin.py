@@ -221,3 +221,87 @@ def test_a_lost_keyframe_counts_as_one_whose_spin_no_point_measured():
     assert not spin_unmeasured(FLAG_RELOCALISED, ON)
     assert not spin_unmeasured(FLAG_LOST, SpinGraphConfig(lost_unmeasured=False))
     assert spin_unmeasured(FLAG_LOW_TEXTURE, SpinGraphConfig(lost_unmeasured=False))
+
+
+@pytest.fixture(scope="module")
+def spray_views(tmp_path_factory):
+    # A randomised spray (dev seed), noisy, turning 7.5° per frame, no tilt: body, shoulder, nozzle, hood.
+    spec = SynthSpec(object="spray", frames=48, seed=1005, variety="random", noise="real",
+                     trajectory=TurntableTrajectory(turn_fraction=1.0))
+    return _views(tmp_path_factory, "spray", spec)
+
+
+def _true_axis(seq) -> tuple[np.ndarray, np.ndarray]:
+    """The generator's revolution axis (its object z axis through x = y = 0) in the views' object frame."""
+    gt = seq.gt_poses()
+    to_gt = invert_pose(gt[0]) @ canonical_first_pose(seq.depth_m(0), seq.K, seq.mask(0))
+    from_gt = invert_pose(to_gt)
+    return from_gt[:3, :3] @ np.array([0.0, 0.0, 1.0]), from_gt[:3, 3]
+
+
+def _rows(views, seq, config=ON):
+    """The strip rows :func:`_revolved_rows` keeps, with each row's height (object frame, metres)."""
+    import gtr.pgo.spin as spin
+
+    axis = _true_axis(seq)
+    seen = [spin._masked_points(v, seq.K, config.erode_px) for v in views]
+    points = [spin._view_axis_point(v, cam, axis, config) for v, (cam, _) in zip(views, seen)]
+    every = np.concatenate([(spin.transform_points(invert_pose(v.ob_in_cam), cam) - axis[1]) @ axis[0]
+                            for v, (cam, _) in zip(views, seen)])
+    h_lo, h_hi = np.percentile(every, 0.5), np.percentile(every, 99.5)
+    n_h = int(np.ceil((h_hi - h_lo) / config.bin_m))
+    kept = spin._revolved_rows(views, seen, points, axis[0], h_lo, n_h, config)
+    return kept, h_lo + (np.arange(n_h) + 0.5) * config.bin_m
+
+
+def test_a_sprays_nozzle_and_hood_rows_are_left_out_of_its_strips(spray_views, can_views):
+    """The rows where the surface is not one of revolution (a spray's nozzle and hood, its top few cm) are
+    left out; the body is kept, and a can keeps nearly all of its rows."""
+    views, seq = spray_views
+    kept, heights = _rows(views, seq)
+    top = heights[np.argmax(np.abs(heights))] > 0   # the nozzle end: the far end of the axis from the base
+    span = heights.max() - heights.min()
+    along = (heights - heights.min()) / span if top else (heights.max() - heights) / span
+    assert not kept[along > 0.93].any(), kept   # the nozzle and hood (the top 7 %)
+    assert kept[(along > 0.15) & (along < 0.7)].mean() > 0.95   # the printed body
+    can_kept, _ = _rows(*can_views)
+    assert can_kept.mean() > 0.85, can_kept.mean()
+
+
+def test_the_revolved_rows_correct_a_sprays_drift_and_fall_back_to_every_row(spray_views, monkeypatch):
+    """Under a 0.4°/frame under-turn (18.8° at the end) the spray's turn is corrected on its revolved rows:
+    measured median 0.81°, worst 1.96° (every row: 0.80° / 3.07°, session 29); where those rows alone
+    decline, the graph runs again on every row and returns what that gives."""
+    import gtr.pgo.spin as spin
+
+    views, seq = spray_views
+    truth = [v.ob_in_cam.copy() for v in views]
+    axis = _true_axis(seq)   # (the nozzle turned full circle constrains the spin: no blind axis to find)
+    drifted = [SpinView(v.index, v.gray, v.depth_m, v.mask, v.ob_in_cam @ spin_about(axis, 0.4 * v.index))
+               for v in views]
+    errors = {}
+    for share in (ON.max_row_off_profile, 1.0):
+        result = spin._spin_corrections(drifted, seq.K, axis, SpinGraphConfig(enabled=True, max_row_off_profile=share))
+        corrected = [SpinView(v.index, v.gray, v.depth_m, v.mask, result.poses.get(v.index, v.ob_in_cam))
+                     for v in drifted]
+        errors[share] = (_spin_errors(corrected, truth, axis), result)
+    revolved, every_row = errors[ON.max_row_off_profile], errors[1.0]
+    assert revolved[1].declined == "" and revolved[1].rows_left_out > 0
+    assert every_row[1].rows_left_out == 0
+    assert np.median(revolved[0]) < 1.5 and revolved[0].max() < 2.5, (np.median(revolved[0]), revolved[0].max())
+    assert revolved[0].max() < every_row[0].max()
+
+    calls = []
+    corrections_from = spin._corrections_from
+
+    def declines_on_revolved_rows(views_, strips, *args):
+        calls.append(len(calls))
+        result = corrections_from(views_, strips, *args)
+        if len(calls) == 1:
+            result.declined = "declined for the test"
+        return result
+
+    monkeypatch.setattr(spin, "_corrections_from", declines_on_revolved_rows)
+    fallback = spin._spin_corrections(drifted, seq.K, axis, ON)
+    assert len(calls) == 2 and fallback.declined == every_row[1].declined
+    assert fallback.corrections_deg == every_row[1].corrections_deg
