@@ -184,8 +184,8 @@ def main() -> None:
               f"{fa:.2f}{marks[0]} → {fb:.2f}{marks[1]} |")
     print(f"\n{same} of {len(cases)} cases agree to 1e-6° and 1e-6 mm", end="")
     if ratios:
-        print(f"; frames/s new / base: median ×{np.median(ratios):.2f}, range ×{min(ratios):.2f}–×{max(ratios):.2f} "
-              f"over {len(ratios)} cases (tracking + offline spin graph, image decoding included; the revisions "
+        print(f"; frames/s new / base: median ×{np.median(ratios):.2f}, "
+              f"range ×{min(ratios):.2f}–×{max(ratios):.2f} over {len(ratios)} cases (tracking + offline spin graph, image decoding included; the revisions "
               "run one after the other, so run it alone)", end="")
     print(f"; * = poses cached from an earlier run ({reused} cases, left out of the speed ratio)" if reused else "")
 

@@ -133,3 +133,11 @@ def test_the_checks_catch_a_forbidden_import_and_a_cycle(tmp_path):
     assert layer_violations(graph, OUTER_LAYERS) == ["gtr.tracking.model -> zarr", "gtr.tracking.model -> zarr.open",
                                                      "gtr.tracking.tracker -> ray"]
     assert import_cycles(graph) == [["gtr.tracking.model", "gtr.tracking.tracker"]]
+
+
+def test_no_module_in_gtr_is_over_450_lines():
+    """Issue 18's bound on a module's size: one that grows past it gets split by stage (session 29 split the
+    spin graph's print strips off ``gtr/pgo/spin.py``, which had grown to 625 lines)."""
+    long = {str(path.relative_to(ROOT)): n for path in (ROOT / "gtr").rglob("*.py")
+            if (n := len(path.read_text().splitlines())) > 450}
+    assert not long, long

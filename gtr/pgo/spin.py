@@ -13,7 +13,8 @@ corrections δ (graduated Cauchy kernel; a constant-rate prior where a keyframe 
 previous one, a constant-correction prior elsewhere; δ = 0 at the first keyframe, which defines the
 object frame) gives every keyframe's correction T ← T · S(δ), S the rotation by δ about the axis
 (object frame). Frames between keyframes keep their pose relative to their keyframe. Degrees, metres;
-poses are object-in-camera 4x4 (OpenCV camera). The axis itself: ``spin_axis``; the solve: ``spin_solve``.
+poses are object-in-camera 4x4 (OpenCV camera). The axis itself: ``spin_axis``; the strips: ``spin_strips``;
+the solve: ``spin_solve``.
 """
 
 from __future__ import annotations
@@ -25,90 +26,17 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from gtr.geometry import invert_pose, make_pose, project, transform_points
+from gtr.geometry import make_pose
 from gtr.tracking.direct import GeometricTarget, blind_rotation_axis
 from gtr.tracking.object_model import ObjectModel, frame_cloud
-from gtr.tracking.print_image import mask_box, static_background
-from gtr.pgo.spin_axis import axis_fit, perpendicular_basis, radius_residual, refine_axis, spin_about, wrap_deg
+from gtr.pgo.spin_config import SpinGraphConfig, SpinView
+from gtr.pgo.spin_axis import MANTLE_XTOL, axis_fit, refine_axis, spin_about, wrap_deg
+from gtr.pgo.spin_strips import Strip, remove_static_template, unwrapped_strips
 from gtr.pgo.spin_solve import solve_corrections
 from gtr.results import FLAG_LOST, FLAG_LOW_TEXTURE
 
-_MANTLE_XTOL = 1e-3   # refine_axis's step tolerance on one view's surface (see its docstring)
 # One view's mantle points (camera frame) and the axis (direction, point; camera frame) re-fitted to them.
 _Mantle = tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None
-
-
-@dataclass(frozen=True)
-class SpinGraphConfig:
-    """Settings of the offline spin graph (``spin=`` config group)."""
-
-    enabled: bool = True              # the default since session 20 (spin=off turns it off)
-    min_low_texture: float = 0.5      # only where this share of keyframes had no point answer for the spin:
-    lost_unmeasured: bool = True      # low texture, or (this on) lost — sensor noise makes SIFT find "texture" on a
-                                      # sparse print where no point is then followed (session 23)
-    min_axis_fit: float = 0.95        # median over keyframes of the share of their own mantle within 1.5 mm of
-                                      # the radius profile, in cells (0 = no check): a surface of revolution
-    axis_fit_views: int = 12          # at least this many keyframes it is measured on (every n // this-th)
-    axis_fit_cell_m: float = 0.008    # cells: this along the axis ...
-    axis_fit_sector_deg: float = 20.0  # ... by this around it; a cell's median residual counts
-    axis_ratio: float = 0.03          # the fused model is axis-symmetric: its weakest rotation below this share
-    voxel_m: float = 0.004            # fused model for the axis
-    bin_deg: float = 1.0              # unwrapped strip: angle bins ...
-    bin_m: float = 0.002              # ... and height bins
-    min_facing: float = 0.35          # pixels whose surface faces the camera at least this much (cos)
-    erode_px: int = 3                 # away from the silhouette
-    recentre: bool = True             # each keyframe's axis offset fitted to its own surface
-    max_row_off_profile: float = 0.1  # strip rows (heights) where more than this share of the keyframes' surface
-                                      # lies off the radius profile are left out (a nozzle, a hood; 1 = keep all),
-                                      # unless the graph then declines: then it runs again on every row
-    trim_deg: float = 8.0             # drop the strip's first and last degrees in angle
-    max_off_axis_share: float = 0.5   # ... and, for the constant-rate prior, at most this share of the turn
-    pure_spin_deg: float = 3.0        # keyframes differing by a rotation about the axis up to this off-axis part
-    background_views: int = 24        # static shading: median of up to this many pure-spin partners
-    min_background_views: int = 6
-    sigma_px: float = 2.0             # local normalisation of the print image
-    min_overlap: float = 0.3          # a pair's strips overlap in this share of the smaller one's bins at the peak
-    min_ncc: float = 0.35             # the correlation peak ...
-    min_margin: float = 0.08          # ... beats every other local maximum more than ``exclusion_deg`` away by this
-    exclusion_deg: float = 2.0
-    static_template: bool = False     # subtract the strips' median at the same camera angle
-    static_exclusion_deg: float = 3.0  # ignore the correlation where camera-fixed appearance lines up
-    min_coverage: float = 0.5         # pairs kept (near, or far ones within their gate) span at least this share of
-                                      # the pure-spin keyframe intervals
-    min_near_agreement: float = 0.96  # ... and this share of them lie within 3° of the solution (self-consistent print)
-    min_pairs_per_interval: float = 0.25  # ... and there are at least this many kept pairs per pure-spin keyframe
-                                          # interval: a few far pairs let through the gap-widened gate would span
-                                          # the turn alone (dev noisy bottle s1003: 4 pairs for 96 intervals, 10 → 65°)
-    near_keyframes: int = 6           # pairs up to this many keyframes apart set the corrections ...
-    far_gate_deg: float = 5.0         # ... farther pairs must agree within max(this,
-    far_gate_per_keyframe: float = 0.3  # this × keyframes apart) + this many degrees per turning keyframe
-    far_gate_per_gap_deg: float = 1.5   # interval between them that no near pair spans (there the near chain is
-                                        # the constant-rate prior alone: a far pair is the only measurement)
-    rate_of: str = "turn"             # the constant-rate prior holds the corrected turn (turn) or the correction
-    rate_weight: float = 4.0          # constant-rate prior (per keyframe, against one pair measurement)
-    hold_weight: float = 1.0          # constant-correction prior where the keyframe is not a pure spin
-    kernel_deg: tuple[float, ...] = (60.0, 30.0, 15.0, 8.0, 4.0, 2.0)   # graduated Cauchy scales
-    min_measured: int = 3             # keyframes with a print strip needed to do anything
-    align_axes: bool = True           # before the spin: each keyframe turned so that its pose's axis lies on the axis
-    align_min_deg: float = 1.0        # its own mantle shows, where the two differ by more than this (session 27)
-
-    def __post_init__(self) -> None:
-        if self.rate_of not in ("turn", "correction"):
-            raise ValueError(f"spin.rate_of must be turn or correction, got {self.rate_of!r}")
-        object.__setattr__(self, "kernel_deg", tuple(float(k) for k in self.kernel_deg))
-
-
-@dataclass
-class SpinView:
-    """One keyframe as the spin graph reads it: frame index, grey [H, W] uint8, depth [H, W] metres,
-    mask [H, W] bool, estimated object-in-camera pose."""
-
-    index: int
-    gray: np.ndarray
-    depth_m: np.ndarray
-    mask: np.ndarray
-    ob_in_cam: np.ndarray
-    low_texture: bool = True
 
 
 def spin_view(index: int, rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray, ob_in_cam: np.ndarray,
@@ -194,7 +122,7 @@ def _own_mantle(view: SpinView, K: np.ndarray, axis_obj: tuple[np.ndarray, np.nd
         return None
     # Every point, to a loose step tolerance: every 4th point to 1e-8 took twice as long and put the axis
     # 0.27° (median) from the truth instead of 0.08°, and sometimes 7–55° off (noisy held out, session 28).
-    return points[side], refine_axis(points[side], carried, config.bin_m, xtol=_MANTLE_XTOL)
+    return points[side], refine_axis(points[side], carried, config.bin_m, xtol=MANTLE_XTOL)
 
 
 def spin_unmeasured(flags: int, config: SpinGraphConfig) -> bool:
@@ -299,21 +227,21 @@ def _spin_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndarr
     noisy development spray s1003, 102° tracked, needs its nozzle rows to find pairs at all)."""
     about, off_axis = _spin_table(views, axis[0])
     if config.max_row_off_profile < 1:
-        strips, left_out = _strips(views, K, axis, off_axis, config, revolved_only=True)
+        strips, left_out = unwrapped_strips(views, K, axis, off_axis, config, revolved_only=True)
         result = _corrections_from(views, strips, about, off_axis, axis, config)
         result.rows_left_out = left_out
         if not result.declined or not left_out:
             return result
-    strips, _ = _strips(views, K, axis, off_axis, config, revolved_only=False)
+    strips, _ = unwrapped_strips(views, K, axis, off_axis, config, revolved_only=False)
     return _corrections_from(views, strips, about, off_axis, axis, config)
 
 
-def _corrections_from(views: list[SpinView], strips: list[_Strip | None], about: np.ndarray, off_axis: np.ndarray,
+def _corrections_from(views: list[SpinView], strips: list[Strip | None], about: np.ndarray, off_axis: np.ndarray,
                       axis: tuple[np.ndarray, np.ndarray], config: SpinGraphConfig) -> SpinGraphResult:
     """:func:`_spin_corrections` from the keyframes' strips (``_spin_table``'s ``about`` / ``off_axis``)."""
     measured = [i for i, s in enumerate(strips) if s is not None]
     if config.static_template and len(measured) >= config.min_background_views:
-        _remove_static_template(strips, measured, about, config)
+        remove_static_template(strips, measured, about, config)
     if len(measured) < config.min_measured:
         return SpinGraphResult({}, {}, axis, len(measured), 0, declined=f"{len(measured)} print strips")
     static = {(i, j): -float(about[i, j]) for a, i in enumerate(measured) for j in measured[a + 1:]}
@@ -346,12 +274,6 @@ def _corrections_from(views: list[SpinView], strips: list[_Strip | None], about:
     return SpinGraphResult(corrections, poses, *result)
 
 
-# ------------------------------------------------------------------------------------------ strips
-@dataclass
-class _Strip:
-    values: np.ndarray   # [n_h, n_theta] float32, zero where empty; each height row has zero mean
-    valid: np.ndarray    # [n_h, n_theta] float32 0/1
-
 
 def _spin_table(views: list[SpinView], direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The rotation from every keyframe i to every keyframe j (object frame, R_i⁻¹ R_j): [n, n] degrees about
@@ -374,209 +296,8 @@ def _turning(about_deg: float, off_axis_deg: float, tol_deg: float, max_share: f
     return off_axis_deg <= tol_deg and off_axis_deg <= max_share * abs(about_deg)
 
 
-def _strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray], off_axis: np.ndarray,
-             config: SpinGraphConfig, revolved_only: bool = False) -> tuple[list[_Strip | None], int]:
-    """Every keyframe's unwrapped print strip (None where it has none) and how many height rows were left
-    out as off the surface of revolution (``revolved_only``: :func:`_revolved_rows`; each keyframe's axis
-    offset is then re-fitted on those rows alone, as a nozzle pulls it by millimetres)."""
-    direction, point = axis_obj
-    e1, e2 = perpendicular_basis(direction)
-    heights = []
-    for view in views:  # the height range of the object along the axis
-        cam = _masked_points(view, K, 0)[0]
-        if len(cam):
-            heights.append(((transform_points(invert_pose(view.ob_in_cam), cam) - point) @ direction))
-    if not heights:
-        return [None] * len(views), 0
-    every = np.concatenate(heights)
-    h_lo, h_hi = np.percentile(every, 0.5), np.percentile(every, 99.5)
-    n_h = max(1, int(np.ceil((h_hi - h_lo) / config.bin_m)))
-    n_t = int(round(360.0 / config.bin_deg))
-    seen = [_masked_points(view, K, config.erode_px) for view in views]
-    points = [_view_axis_point(view, cam, axis_obj, config) for view, (cam, _) in zip(views, seen)]
-    revolved = np.ones(n_h, bool)
-    if revolved_only:
-        revolved = _revolved_rows(views, seen, points, direction, h_lo, n_h, config)
-        if config.recentre and not revolved.all():
-            points = [_revolved_axis_point(view, cam, point_k, direction, revolved, h_lo, config)
-                      for view, (cam, _), point_k in zip(views, seen, points)]
-    strips: list[_Strip | None] = []
-    for k, view in enumerate(views):
-        printed = _print_image(views, k, K, points, off_axis[k], config)
-        if printed is None:
-            strips.append(None)
-            continue
-        cam, pixels = seen[k]
-        if len(cam) < 50:
-            strips.append(None)
-            continue
-        obj = transform_points(invert_pose(view.ob_in_cam), cam)
-        rel = obj - points[k]
-        h = rel @ direction
-        radial = rel - h[:, None] * direction
-        theta = np.degrees(np.arctan2(radial @ e2, radial @ e1)) % 360.0
-        normal_cam = radial @ view.ob_in_cam[:3, :3].T
-        normal_cam /= np.linalg.norm(normal_cam, axis=1, keepdims=True) + 1e-12
-        facing = -(normal_cam * cam).sum(1) / (np.linalg.norm(cam, axis=1) + 1e-12)
-        row = np.floor((h - h_lo) / config.bin_m).astype(int)
-        col = np.floor(theta / config.bin_deg).astype(int) % n_t
-        keep = (facing >= config.min_facing) & (row >= 0) & (row < n_h)
-        keep[keep] = revolved[row[keep]]
-        flat = row[keep] * n_t + col[keep]
-        value = printed[pixels[keep, 1], pixels[keep, 0]].astype(np.float64)
-        total = np.bincount(flat, weights=value, minlength=n_h * n_t).reshape(n_h, n_t)
-        count = np.bincount(flat, minlength=n_h * n_t).reshape(n_h, n_t)
-        valid = count > 0
-        if config.trim_deg > 0:  # the window's edges in angle: the silhouette and the terminator stay there
-            reach = int(round(config.trim_deg / config.bin_deg))
-            filled = _roll_all(_roll_any(valid, 3), 3)          # the window without its sampling holes
-            valid &= _roll_all(filled, reach)
-        mean = np.where(valid, total / np.maximum(count, 1), 0.0)
-        row_mean = mean.sum(1, keepdims=True) / np.maximum(valid.sum(1, keepdims=True), 1)
-        values = np.where(valid, mean - row_mean, 0.0)  # a band running round the axis says nothing
-        strips.append(_Strip(values.astype(np.float32), valid.astype(np.float32)))
-    return strips, int(np.count_nonzero(~revolved))
-
-
-def _revolved_rows(views: list[SpinView], seen: list[tuple[np.ndarray, np.ndarray]], points: list[np.ndarray],
-                   direction: np.ndarray, h_lo: float, n_h: int, config: SpinGraphConfig) -> np.ndarray:
-    """[n_h] bool: the strip rows (``bin_m`` heights from ``h_lo`` along ``direction``, object frame) where the
-    object is a surface of revolution. On every (n // ``axis_fit_views``)-th keyframe its masked points
-    (``seen``) about its own axis point (``points``) are counted in cells of ``axis_fit_cell_m`` along the
-    axis × ``axis_fit_sector_deg`` around it, as :func:`axis_fit` does; a cell whose median radius
-    residual exceeds 1.5 mm is off the profile. A row is kept where at most ``max_row_off_profile`` of its
-    cells' points, over those keyframes, are off. A spray's nozzle and hood turn with the object but are
-    lit and shadowed as no surface of revolution is: with the truth's poses their rows read the pairs
-    1–2° toward "not turning" (noisy development sprays s1002, s1005), the rows below 0.07°."""
-    e1, e2 = perpendicular_basis(direction)
-    per_cell = max(1, int(round(config.axis_fit_cell_m / config.bin_m)))
-    n_sectors = int(np.ceil(360.0 / config.axis_fit_sector_deg))
-    off = np.zeros(n_h)
-    total = np.zeros(n_h)
-    for k in range(0, len(views), max(1, len(views) // config.axis_fit_views)):
-        cam = seen[k][0]
-        if len(cam) < 50:
-            continue
-        rel = transform_points(invert_pose(views[k].ob_in_cam), cam) - points[k]
-        row = np.floor((rel @ direction - h_lo) / config.bin_m).astype(int)
-        inside = (row >= 0) & (row < n_h)
-        rel, row = rel[inside], row[inside]
-        residual = radius_residual(rel, (direction, np.zeros(3)), config.bin_m)
-        sector = (np.degrees(np.arctan2(rel @ e2, rel @ e1)) % 360.0 // config.axis_fit_sector_deg).astype(int)
-        cell = (row // per_cell) * n_sectors + sector
-        order = np.argsort(cell, kind="stable")
-        cells, start, count = np.unique(cell[order], return_index=True, return_counts=True)
-        median = np.array([np.median(residual[order][a:a + n]) for a, n in zip(start, count)])
-        bad = (count >= 8) & (np.abs(median) > 0.0015)
-        full = count >= 8
-        cell_row = cells // n_sectors
-        for rows_of, weight in ((off, bad), (total, full)):
-            np.add.at(rows_of, np.clip(cell_row * per_cell, 0, n_h - 1), count * weight)
-    cell_off = off[::per_cell] / np.maximum(total[::per_cell], 1)
-    return np.repeat(cell_off <= config.max_row_off_profile, per_cell)[:n_h]
-
-
-def _revolved_axis_point(view: SpinView, cam: np.ndarray, point: np.ndarray, direction: np.ndarray,
-                         revolved: np.ndarray, h_lo: float, config: SpinGraphConfig) -> np.ndarray:
-    """:func:`_view_axis_point` re-fitted from ``point`` on ``view``'s masked points (``cam``, camera frame)
-    in the ``revolved`` rows alone; ``point`` with under 50 of them."""
-    if len(cam) < 50:
-        return point
-    obj = transform_points(invert_pose(view.ob_in_cam), cam)
-    row = np.floor(((obj - point) @ direction - h_lo) / config.bin_m).astype(int)
-    inside = (row >= 0) & (row < len(revolved))
-    inside[inside] = revolved[row[inside]]
-    if inside.sum() < 50:
-        return point
-    return refine_axis(obj[inside][::7], (direction, point), config.bin_m, tilt=False, xtol=_MANTLE_XTOL)[1]
-
-
-def _roll_any(grid: np.ndarray, reach: int) -> np.ndarray:
-    """Circular dilation along the angle axis (axis 1) by ``reach`` bins."""
-    return np.logical_or.reduce([np.roll(grid, shift, axis=1) for shift in range(-reach, reach + 1)])
-
-
-def _roll_all(grid: np.ndarray, reach: int) -> np.ndarray:
-    """Circular erosion along the angle axis (axis 1) by ``reach`` bins."""
-    return np.logical_and.reduce([np.roll(grid, shift, axis=1) for shift in range(-reach, reach + 1)])
-
-
-def _remove_static_template(strips: list[_Strip | None], measured: list[int], about: np.ndarray,
-                            config: SpinGraphConfig) -> None:
-    """Subtract, in place, what the strips share at the same angle *seen from the camera*: appearance
-    fixed to the camera (residual shading, highlights, a busy print's median) sits at a fixed camera
-    angle, so the per-bin median of the strips turned back by the keyframes' estimated spin is that
-    residue, while the print, spread over the turn, averages out. ``about``: :func:`_spin_table`'s turns."""
-    turned = [0.0]
-    for a, b in zip(measured[:-1], measured[1:]):
-        turned.append(turned[-1] + float(about[a, b]))
-    shifts = [-int(round(t / config.bin_deg)) for t in turned]   # object angle → camera angle
-    values = np.stack([np.roll(strips[k].values, sh, axis=1) for k, sh in zip(measured, shifts)])
-    valid = np.stack([np.roll(strips[k].valid, sh, axis=1) for k, sh in zip(measured, shifts)]) > 0
-    enough = valid.sum(0) >= config.min_background_views
-    template = np.where(enough, np.nanmedian(np.where(valid, values, np.nan), axis=0), 0.0)
-    template = np.nan_to_num(template).astype(np.float32)
-    for k, sh in zip(measured, shifts):
-        strip = strips[k]
-        strip.values = np.where(strip.valid > 0, strip.values - np.roll(template, -sh, axis=1), 0.0).astype(np.float32)
-
-
-def _masked_points(view: SpinView, K: np.ndarray, erode_px: int) -> tuple[np.ndarray, np.ndarray]:
-    """Camera-frame points [P, 3] and their pixels [P, 2] (u, v) of the (eroded) mask with depth."""
-    mask = view.mask.astype(np.uint8)
-    if erode_px:
-        mask = cv2.erode(mask, np.ones((3, 3), np.uint8), iterations=erode_px)
-    v, u = np.nonzero((mask > 0) & (view.depth_m > 0))
-    z = view.depth_m[v, u].astype(np.float64)
-    cam = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
-    return cam, np.stack([u, v], axis=1)
-
-
-def _view_axis_point(view: SpinView, cam: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
-                     config: SpinGraphConfig) -> np.ndarray:
-    """A point of the axis where ``view``'s own surface (``cam`` [P, 3]: its masked points, camera frame)
-    puts it, in the object frame: the pose's translation error moves the axis off that surface (mm on a
-    noisy turn). ``axis_obj``'s point itself with ``recentre`` off or too few points."""
-    direction, point = axis_obj
-    if not config.recentre or len(cam) < 50:
-        return point
-    obj = transform_points(invert_pose(view.ob_in_cam), cam)
-    return refine_axis(obj[::7], (direction, point), config.bin_m, tilt=False, xtol=_MANTLE_XTOL)[1]
-
-
-def _print_image(views: list[SpinView], k: int, K: np.ndarray, axis_points: list[np.ndarray],
-                 off_axis_deg: np.ndarray, config: SpinGraphConfig) -> np.ndarray | None:
-    """Keyframe ``k``'s grey image divided by the median of up to ``background_views`` keyframes that
-    differ from it by a pure spin (``off_axis_deg`` [n]: each keyframe's rotation from it, off the axis,
-    under ``pure_spin_deg``; spread over the sequence), locally normalised; None with too few. The
-    partners are aligned on each view's own axis point (``axis_points``, object frame,
-    :func:`_view_axis_point`), not on their poses' translations: a few millimetres of translation error
-    between them blurred the median and left camera-fixed shading that pulled the near pairs toward no
-    motion (noisy development can s1000: a −1.9° median reading on its first 40 keyframes, 0.1° so
-    aligned, session 27)."""
-    view = views[k]
-    partners = [j for j in range(len(views)) if j != k and off_axis_deg[j] <= config.pure_spin_deg]
-    if len(partners) < config.min_background_views:
-        return None
-    if len(partners) > config.background_views:
-        partners = [partners[i] for i in np.linspace(0, len(partners) - 1, config.background_views).round().astype(int)]
-    box = mask_box(view.mask)
-    if box is None:
-        return None
-
-    def centre(j: int) -> np.ndarray:
-        return project(transform_points(views[j].ob_in_cam, axis_points[j][None]), K)[0]
-
-    shifts = [centre(k) - centre(j) for j in partners]
-    background = static_background([views[j].gray for j in partners] + [view.gray], shifts + [np.zeros(2)], box)
-    x0, y0, x1, y1 = box
-    contrast = np.zeros(view.gray.shape, np.float32)
-    contrast[y0:y1, x0:x1] = np.log((view.gray[y0:y1, x0:x1].astype(np.float32) + 4.0) / (background + 4.0))
-    return contrast
-
-
 # ------------------------------------------------------------------------------------------ pairs
-def _pair_measurements(strips: list[_Strip | None], measured: list[int], static: dict[tuple[int, int], float],
+def _pair_measurements(strips: list[Strip | None], measured: list[int], static: dict[tuple[int, int], float],
                        config: SpinGraphConfig) -> list[tuple[int, int, float, float]]:
     """(i, j, δ_j − δ_i in degrees, weight) for every pair of strips with a distinct correlation peak.
     ``static[(i, j)]`` is the shift at which appearance fixed to the camera (shading the background did not

@@ -8,6 +8,8 @@ import numpy as np
 
 from gtr.geometry import make_pose, rotation_about
 
+MANTLE_XTOL = 1e-3   # refine_axis's step tolerance on one view's surface (see its docstring)
+
 
 def axis_fit(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: float, tol_m: float = 0.0015,
              cell_m: float = 0.008, sector_deg: float = 20.0, min_count: int = 8) -> float:

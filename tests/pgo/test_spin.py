@@ -241,16 +241,17 @@ def _true_axis(seq) -> tuple[np.ndarray, np.ndarray]:
 
 def _rows(views, seq, config=ON):
     """The strip rows :func:`_revolved_rows` keeps, with each row's height (object frame, metres)."""
-    import gtr.pgo.spin as spin
+    import gtr.pgo.spin_strips as strips
+    from gtr.geometry import transform_points
 
     axis = _true_axis(seq)
-    seen = [spin._masked_points(v, seq.K, config.erode_px) for v in views]
-    points = [spin._view_axis_point(v, cam, axis, config) for v, (cam, _) in zip(views, seen)]
-    every = np.concatenate([(spin.transform_points(invert_pose(v.ob_in_cam), cam) - axis[1]) @ axis[0]
+    seen = [strips.masked_points(v, seq.K, config.erode_px) for v in views]
+    points = [strips.view_axis_point(v, cam, axis, config) for v, (cam, _) in zip(views, seen)]
+    every = np.concatenate([(transform_points(invert_pose(v.ob_in_cam), cam) - axis[1]) @ axis[0]
                             for v, (cam, _) in zip(views, seen)])
     h_lo, h_hi = np.percentile(every, 0.5), np.percentile(every, 99.5)
     n_h = int(np.ceil((h_hi - h_lo) / config.bin_m))
-    kept = spin._revolved_rows(views, seen, points, axis[0], h_lo, n_h, config)
+    kept = strips._revolved_rows(views, seen, points, axis[0], h_lo, n_h, config)
     return kept, h_lo + (np.arange(n_h) + 0.5) * config.bin_m
 
 

@@ -1,0 +1,229 @@
+"""Print strips of the spin graph: each keyframe's print unwrapped onto the symmetry axis.
+
+A keyframe's grey image divided by its static shading (the median of the keyframes that differ from it by a
+pure spin, aligned on each one's own axis point) is unwrapped onto the axis — angle θ about it × height
+along it, in the object frame at the keyframe's estimated pose — on the heights where the object is a
+surface of revolution. Degrees, metres; poses object-in-camera 4x4 (OpenCV camera). What uses the strips:
+``gtr.pgo.spin``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from gtr.geometry import invert_pose, project, transform_points
+from gtr.pgo.spin_axis import MANTLE_XTOL, perpendicular_basis, radius_residual, refine_axis
+from gtr.pgo.spin_config import SpinGraphConfig, SpinView
+from gtr.tracking.print_image import mask_box, static_background
+
+@dataclass
+class Strip:
+    """One keyframe's print unwrapped onto the axis: height rows × angle bins (``bin_m`` × ``bin_deg``)."""
+
+    values: np.ndarray   # [n_h, n_theta] float32, zero where empty; each height row has zero mean
+    valid: np.ndarray    # [n_h, n_theta] float32 0/1
+
+
+def unwrapped_strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
+                     off_axis: np.ndarray, config: SpinGraphConfig, revolved_only: bool = False
+                     ) -> tuple[list[Strip | None], int]:
+    """Every keyframe's unwrapped print strip (None where it has none) and how many height rows were left
+    out as off the surface of revolution (``revolved_only``: :func:`_revolved_rows`; each keyframe's axis
+    offset is then re-fitted on those rows alone, as a nozzle pulls it by millimetres)."""
+    direction, point = axis_obj
+    e1, e2 = perpendicular_basis(direction)
+    heights = []
+    for view in views:  # the height range of the object along the axis
+        cam = masked_points(view, K, 0)[0]
+        if len(cam):
+            heights.append(((transform_points(invert_pose(view.ob_in_cam), cam) - point) @ direction))
+    if not heights:
+        return [None] * len(views), 0
+    every = np.concatenate(heights)
+    h_lo, h_hi = np.percentile(every, 0.5), np.percentile(every, 99.5)
+    n_h = max(1, int(np.ceil((h_hi - h_lo) / config.bin_m)))
+    n_t = int(round(360.0 / config.bin_deg))
+    seen = [masked_points(view, K, config.erode_px) for view in views]
+    points = [view_axis_point(view, cam, axis_obj, config) for view, (cam, _) in zip(views, seen)]
+    revolved = np.ones(n_h, bool)
+    if revolved_only:
+        revolved = _revolved_rows(views, seen, points, direction, h_lo, n_h, config)
+        if config.recentre and not revolved.all():
+            points = [_revolved_axis_point(view, cam, point_k, direction, revolved, h_lo, config)
+                      for view, (cam, _), point_k in zip(views, seen, points)]
+    strips: list[Strip | None] = []
+    for k, view in enumerate(views):
+        printed = _print_image(views, k, K, points, off_axis[k], config)
+        if printed is None:
+            strips.append(None)
+            continue
+        cam, pixels = seen[k]
+        if len(cam) < 50:
+            strips.append(None)
+            continue
+        obj = transform_points(invert_pose(view.ob_in_cam), cam)
+        rel = obj - points[k]
+        h = rel @ direction
+        radial = rel - h[:, None] * direction
+        theta = np.degrees(np.arctan2(radial @ e2, radial @ e1)) % 360.0
+        normal_cam = radial @ view.ob_in_cam[:3, :3].T
+        normal_cam /= np.linalg.norm(normal_cam, axis=1, keepdims=True) + 1e-12
+        facing = -(normal_cam * cam).sum(1) / (np.linalg.norm(cam, axis=1) + 1e-12)
+        row = np.floor((h - h_lo) / config.bin_m).astype(int)
+        col = np.floor(theta / config.bin_deg).astype(int) % n_t
+        keep = (facing >= config.min_facing) & (row >= 0) & (row < n_h)
+        keep[keep] = revolved[row[keep]]
+        flat = row[keep] * n_t + col[keep]
+        value = printed[pixels[keep, 1], pixels[keep, 0]].astype(np.float64)
+        total = np.bincount(flat, weights=value, minlength=n_h * n_t).reshape(n_h, n_t)
+        count = np.bincount(flat, minlength=n_h * n_t).reshape(n_h, n_t)
+        valid = count > 0
+        if config.trim_deg > 0:  # the window's edges in angle: the silhouette and the terminator stay there
+            reach = int(round(config.trim_deg / config.bin_deg))
+            filled = _roll_all(_roll_any(valid, 3), 3)          # the window without its sampling holes
+            valid &= _roll_all(filled, reach)
+        mean = np.where(valid, total / np.maximum(count, 1), 0.0)
+        row_mean = mean.sum(1, keepdims=True) / np.maximum(valid.sum(1, keepdims=True), 1)
+        values = np.where(valid, mean - row_mean, 0.0)  # a band running round the axis says nothing
+        strips.append(Strip(values.astype(np.float32), valid.astype(np.float32)))
+    return strips, int(np.count_nonzero(~revolved))
+
+
+def _revolved_rows(views: list[SpinView], seen: list[tuple[np.ndarray, np.ndarray]], points: list[np.ndarray],
+                   direction: np.ndarray, h_lo: float, n_h: int, config: SpinGraphConfig) -> np.ndarray:
+    """[n_h] bool: the strip rows (``bin_m`` heights from ``h_lo`` along ``direction``, object frame) where the
+    object is a surface of revolution. On every (n // ``axis_fit_views``)-th keyframe its masked points
+    (``seen``) about its own axis point (``points``) are counted in cells of ``axis_fit_cell_m`` along the
+    axis × ``axis_fit_sector_deg`` around it, as :func:`axis_fit` does; a cell whose median radius
+    residual exceeds 1.5 mm is off the profile. A row is kept where at most ``max_row_off_profile`` of its
+    cells' points, over those keyframes, are off. A spray's nozzle and hood turn with the object but are
+    lit and shadowed as no surface of revolution is: with the truth's poses their rows read the pairs
+    1–2° toward "not turning" (noisy development sprays s1002, s1005), the rows below 0.07°."""
+    e1, e2 = perpendicular_basis(direction)
+    per_cell = max(1, int(round(config.axis_fit_cell_m / config.bin_m)))
+    n_sectors = int(np.ceil(360.0 / config.axis_fit_sector_deg))
+    off = np.zeros(n_h)
+    total = np.zeros(n_h)
+    for k in range(0, len(views), max(1, len(views) // config.axis_fit_views)):
+        cam = seen[k][0]
+        if len(cam) < 50:
+            continue
+        rel = transform_points(invert_pose(views[k].ob_in_cam), cam) - points[k]
+        row = np.floor((rel @ direction - h_lo) / config.bin_m).astype(int)
+        inside = (row >= 0) & (row < n_h)
+        rel, row = rel[inside], row[inside]
+        residual = radius_residual(rel, (direction, np.zeros(3)), config.bin_m)
+        sector = (np.degrees(np.arctan2(rel @ e2, rel @ e1)) % 360.0 // config.axis_fit_sector_deg).astype(int)
+        cell = (row // per_cell) * n_sectors + sector
+        order = np.argsort(cell, kind="stable")
+        cells, start, count = np.unique(cell[order], return_index=True, return_counts=True)
+        median = np.array([np.median(residual[order][a:a + n]) for a, n in zip(start, count)])
+        bad = (count >= 8) & (np.abs(median) > 0.0015)
+        full = count >= 8
+        cell_row = cells // n_sectors
+        for rows_of, weight in ((off, bad), (total, full)):
+            np.add.at(rows_of, np.clip(cell_row * per_cell, 0, n_h - 1), count * weight)
+    cell_off = off[::per_cell] / np.maximum(total[::per_cell], 1)
+    return np.repeat(cell_off <= config.max_row_off_profile, per_cell)[:n_h]
+
+
+def _revolved_axis_point(view: SpinView, cam: np.ndarray, point: np.ndarray, direction: np.ndarray,
+                         revolved: np.ndarray, h_lo: float, config: SpinGraphConfig) -> np.ndarray:
+    """:func:`view_axis_point` re-fitted from ``point`` on ``view``'s masked points (``cam``, camera frame)
+    in the ``revolved`` rows alone; ``point`` with under 50 of them."""
+    if len(cam) < 50:
+        return point
+    obj = transform_points(invert_pose(view.ob_in_cam), cam)
+    row = np.floor(((obj - point) @ direction - h_lo) / config.bin_m).astype(int)
+    inside = (row >= 0) & (row < len(revolved))
+    inside[inside] = revolved[row[inside]]
+    if inside.sum() < 50:
+        return point
+    return refine_axis(obj[inside][::7], (direction, point), config.bin_m, tilt=False, xtol=MANTLE_XTOL)[1]
+
+
+def _roll_any(grid: np.ndarray, reach: int) -> np.ndarray:
+    """Circular dilation along the angle axis (axis 1) by ``reach`` bins."""
+    return np.logical_or.reduce([np.roll(grid, shift, axis=1) for shift in range(-reach, reach + 1)])
+
+
+def _roll_all(grid: np.ndarray, reach: int) -> np.ndarray:
+    """Circular erosion along the angle axis (axis 1) by ``reach`` bins."""
+    return np.logical_and.reduce([np.roll(grid, shift, axis=1) for shift in range(-reach, reach + 1)])
+
+
+def remove_static_template(strips: list[Strip | None], measured: list[int], about: np.ndarray,
+                            config: SpinGraphConfig) -> None:
+    """Subtract, in place, what the strips share at the same angle *seen from the camera*: appearance
+    fixed to the camera (residual shading, highlights, a busy print's median) sits at a fixed camera
+    angle, so the per-bin median of the strips turned back by the keyframes' estimated spin is that
+    residue, while the print, spread over the turn, averages out. ``about``: :func:`_spin_table`'s turns."""
+    turned = [0.0]
+    for a, b in zip(measured[:-1], measured[1:]):
+        turned.append(turned[-1] + float(about[a, b]))
+    shifts = [-int(round(t / config.bin_deg)) for t in turned]   # object angle → camera angle
+    values = np.stack([np.roll(strips[k].values, sh, axis=1) for k, sh in zip(measured, shifts)])
+    valid = np.stack([np.roll(strips[k].valid, sh, axis=1) for k, sh in zip(measured, shifts)]) > 0
+    enough = valid.sum(0) >= config.min_background_views
+    template = np.where(enough, np.nanmedian(np.where(valid, values, np.nan), axis=0), 0.0)
+    template = np.nan_to_num(template).astype(np.float32)
+    for k, sh in zip(measured, shifts):
+        strip = strips[k]
+        strip.values = np.where(strip.valid > 0, strip.values - np.roll(template, -sh, axis=1), 0.0).astype(np.float32)
+
+
+def masked_points(view: SpinView, K: np.ndarray, erode_px: int) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame points [P, 3] and their pixels [P, 2] (u, v) of the (eroded) mask with depth."""
+    mask = view.mask.astype(np.uint8)
+    if erode_px:
+        mask = cv2.erode(mask, np.ones((3, 3), np.uint8), iterations=erode_px)
+    v, u = np.nonzero((mask > 0) & (view.depth_m > 0))
+    z = view.depth_m[v, u].astype(np.float64)
+    cam = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
+    return cam, np.stack([u, v], axis=1)
+
+
+def view_axis_point(view: SpinView, cam: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
+                     config: SpinGraphConfig) -> np.ndarray:
+    """A point of the axis where ``view``'s own surface (``cam`` [P, 3]: its masked points, camera frame)
+    puts it, in the object frame: the pose's translation error moves the axis off that surface (mm on a
+    noisy turn). ``axis_obj``'s point itself with ``recentre`` off or too few points."""
+    direction, point = axis_obj
+    if not config.recentre or len(cam) < 50:
+        return point
+    obj = transform_points(invert_pose(view.ob_in_cam), cam)
+    return refine_axis(obj[::7], (direction, point), config.bin_m, tilt=False, xtol=MANTLE_XTOL)[1]
+
+
+def _print_image(views: list[SpinView], k: int, K: np.ndarray, axis_points: list[np.ndarray],
+                 off_axis_deg: np.ndarray, config: SpinGraphConfig) -> np.ndarray | None:
+    """Keyframe ``k``'s grey image divided by the median of up to ``background_views`` keyframes that
+    differ from it by a pure spin (``off_axis_deg`` [n]: each keyframe's rotation from it, off the axis,
+    under ``pure_spin_deg``; spread over the sequence), locally normalised; None with too few. The
+    partners are aligned on each view's own axis point (``axis_points``, object frame,
+    :func:`view_axis_point`), not on their poses' translations: a few millimetres of translation error
+    between them blurred the median and left camera-fixed shading that pulled the near pairs toward no
+    motion (noisy development can s1000: a −1.9° median reading on its first 40 keyframes, 0.1° so
+    aligned, session 27)."""
+    view = views[k]
+    partners = [j for j in range(len(views)) if j != k and off_axis_deg[j] <= config.pure_spin_deg]
+    if len(partners) < config.min_background_views:
+        return None
+    if len(partners) > config.background_views:
+        partners = [partners[i] for i in np.linspace(0, len(partners) - 1, config.background_views).round().astype(int)]
+    box = mask_box(view.mask)
+    if box is None:
+        return None
+
+    def centre(j: int) -> np.ndarray:
+        return project(transform_points(views[j].ob_in_cam, axis_points[j][None]), K)[0]
+
+    shifts = [centre(k) - centre(j) for j in partners]
+    background = static_background([views[j].gray for j in partners] + [view.gray], shifts + [np.zeros(2)], box)
+    x0, y0, x1, y1 = box
+    contrast = np.zeros(view.gray.shape, np.float32)
+    contrast[y0:y1, x0:x1] = np.log((view.gray[y0:y1, x0:x1].astype(np.float32) + 4.0) / (background + 4.0))
+    return contrast
