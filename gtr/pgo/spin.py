@@ -31,7 +31,7 @@ from gtr.tracking.direct import GeometricTarget, blind_rotation_axis
 from gtr.tracking.object_model import ObjectModel, frame_cloud
 from gtr.pgo.spin_config import SpinGraphConfig, SpinView
 from gtr.pgo.spin_axis import MANTLE_XTOL, axis_fit, refine_axis, spin_about, wrap_deg
-from gtr.pgo.spin_strips import Strip, remove_static_template, unwrapped_strips
+from gtr.pgo.spin_strips import Strip, remove_static_template, strip_frame, unwrapped_strips
 from gtr.pgo.spin_solve import solve_corrections
 from gtr.results import FLAG_LOST, FLAG_LOW_TEXTURE
 
@@ -226,13 +226,14 @@ def _spin_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndarr
     and rows were left out, again on every row (what a few off-profile rows read is better than nothing:
     noisy development spray s1003, 102° tracked, needs its nozzle rows to find pairs at all)."""
     about, off_axis = _spin_table(views, axis[0])
+    frame = strip_frame(views, K, axis, config)   # shared by both runs
     if config.max_row_off_profile < 1:
-        strips, left_out = unwrapped_strips(views, K, axis, off_axis, config, revolved_only=True)
+        strips, left_out = unwrapped_strips(views, K, axis, off_axis, config, frame, revolved_only=True)
         result = _corrections_from(views, strips, about, off_axis, axis, config)
         result.rows_left_out = left_out
         if not result.declined or not left_out:
             return result
-    strips, _ = unwrapped_strips(views, K, axis, off_axis, config, revolved_only=False)
+    strips, _ = unwrapped_strips(views, K, axis, off_axis, config, frame)
     return _corrections_from(views, strips, about, off_axis, axis, config)
 
 
@@ -272,7 +273,6 @@ def _corrections_from(views: list[SpinView], strips: list[Strip | None], about: 
     corrections = {v.index: float(d) for v, d in zip(views, delta)}
     poses = {v.index: v.ob_in_cam @ spin_about(axis, d) for v, d in zip(views, delta) if abs(d) > 1e-6}
     return SpinGraphResult(corrections, poses, *result)
-
 
 
 def _spin_table(views: list[SpinView], direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

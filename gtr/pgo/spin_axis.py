@@ -20,21 +20,30 @@ def axis_fit(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: flo
     profile."""
     direction, centre = axis
     residual = radius_residual(points, axis, bin_m)
-    e1, e2 = perpendicular_basis(direction)
     rel = points - centre
     height = rel @ direction
+    row = np.floor((height - height.min()) / cell_m).astype(np.int64)
+    _, count, median = cell_medians(rel, direction, residual, row, sector_deg, min_count)
+    if not len(count):
+        return 0.0
+    return float(count[np.abs(median) <= tol_m].sum() / count.sum())
+
+
+def cell_medians(rel: np.ndarray, direction: np.ndarray, residual: np.ndarray, row: np.ndarray,
+                 sector_deg: float, min_count: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The median of ``residual`` per cell — integer ``row`` (a height cell along ``direction``) ×
+    ``sector_deg`` around it, ``rel`` [P, 3] the points relative to a point of the axis — over the cells with
+    at least ``min_count`` points: (each such cell's row, its point count, its median)."""
+    e1, e2 = perpendicular_basis(direction)
     angle = np.degrees(np.arctan2(rel @ e2, rel @ e1)) % 360.0
     n_sectors = int(np.ceil(360.0 / sector_deg))
-    row = np.floor((height - height.min()) / cell_m).astype(np.int64)
-    cell = row * n_sectors + (angle // sector_deg).astype(np.int64)
+    cell = row.astype(np.int64) * n_sectors + (angle // sector_deg).astype(np.int64)
     order = np.argsort(cell, kind="stable")
-    _, start, count = np.unique(cell[order], return_index=True, return_counts=True)
+    cells, start, count = np.unique(cell[order], return_index=True, return_counts=True)
     sorted_residual = residual[order]
     full = count >= min_count
-    if not full.any():
-        return 0.0
     median = np.array([np.median(sorted_residual[a:a + n]) for a, n in zip(start[full], count[full])])
-    return float(count[full][np.abs(median) <= tol_m].sum() / count[full].sum())
+    return cells[full] // n_sectors, count[full], median
 
 
 def radius_residual(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: float) -> np.ndarray:

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from gtr.geometry import invert_pose, project, transform_points
-from gtr.pgo.spin_axis import MANTLE_XTOL, perpendicular_basis, radius_residual, refine_axis
+from gtr.pgo.spin_axis import MANTLE_XTOL, cell_medians, perpendicular_basis, radius_residual, refine_axis
 from gtr.pgo.spin_config import SpinGraphConfig, SpinView
 from gtr.tracking.print_image import mask_box, static_background
 
@@ -27,27 +27,50 @@ class Strip:
     valid: np.ndarray    # [n_h, n_theta] float32 0/1
 
 
-def unwrapped_strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
-                     off_axis: np.ndarray, config: SpinGraphConfig, revolved_only: bool = False
-                     ) -> tuple[list[Strip | None], int]:
-    """Every keyframe's unwrapped print strip (None where it has none) and how many height rows were left
-    out as off the surface of revolution (``revolved_only``: :func:`_revolved_rows`; each keyframe's axis
-    offset is then re-fitted on those rows alone, as a nozzle pulls it by millimetres)."""
+@dataclass
+class StripFrame:
+    """What every strip of one axis shares: the height range (rows of ``bin_m`` from ``h_lo``, object frame),
+    each keyframe's masked points and pixels (:func:`masked_points`, eroded) and its own axis point
+    (:func:`view_axis_point`)."""
+
+    h_lo: float
+    n_h: int
+    seen: list[tuple[np.ndarray, np.ndarray]]
+    points: list[np.ndarray]
+
+
+def strip_frame(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
+                config: SpinGraphConfig) -> StripFrame | None:
+    """The :class:`StripFrame` of ``axis_obj`` (object frame); None when no keyframe has a masked point."""
     direction, point = axis_obj
-    e1, e2 = perpendicular_basis(direction)
     heights = []
     for view in views:  # the height range of the object along the axis
         cam = masked_points(view, K, 0)[0]
         if len(cam):
             heights.append(((transform_points(invert_pose(view.ob_in_cam), cam) - point) @ direction))
     if not heights:
-        return [None] * len(views), 0
+        return None
     every = np.concatenate(heights)
     h_lo, h_hi = np.percentile(every, 0.5), np.percentile(every, 99.5)
     n_h = max(1, int(np.ceil((h_hi - h_lo) / config.bin_m)))
-    n_t = int(round(360.0 / config.bin_deg))
     seen = [masked_points(view, K, config.erode_px) for view in views]
     points = [view_axis_point(view, cam, axis_obj, config) for view, (cam, _) in zip(views, seen)]
+    return StripFrame(float(h_lo), n_h, seen, points)
+
+
+def unwrapped_strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
+                     off_axis: np.ndarray, config: SpinGraphConfig, frame: StripFrame | None,
+                     revolved_only: bool = False) -> tuple[list[Strip | None], int]:
+    """Every keyframe's unwrapped print strip (None where it has none) in ``frame`` (:func:`strip_frame`)
+    and how many height rows were left out as off the surface of revolution (``revolved_only``:
+    :func:`_revolved_rows`; each keyframe's axis offset is then re-fitted on those rows alone, as a nozzle
+    pulls it by millimetres)."""
+    if frame is None:
+        return [None] * len(views), 0
+    direction = axis_obj[0]
+    e1, e2 = perpendicular_basis(direction)
+    h_lo, n_h, seen, points = frame.h_lo, frame.n_h, frame.seen, frame.points
+    n_t = int(round(360.0 / config.bin_deg))
     revolved = np.ones(n_h, bool)
     if revolved_only:
         revolved = _revolved_rows(views, seen, points, direction, h_lo, n_h, config)
@@ -102,11 +125,10 @@ def _revolved_rows(views: list[SpinView], seen: list[tuple[np.ndarray, np.ndarra
     cells' points, over those keyframes, are off. A spray's nozzle and hood turn with the object but are
     lit and shadowed as no surface of revolution is: with the truth's poses their rows read the pairs
     1–2° toward "not turning" (noisy development sprays s1002, s1005), the rows below 0.07°."""
-    e1, e2 = perpendicular_basis(direction)
     per_cell = max(1, int(round(config.axis_fit_cell_m / config.bin_m)))
-    n_sectors = int(np.ceil(360.0 / config.axis_fit_sector_deg))
-    off = np.zeros(n_h)
-    total = np.zeros(n_h)
+    n_cells = -(-n_h // per_cell)
+    off = np.zeros(n_cells)
+    total = np.zeros(n_cells)
     for k in range(0, len(views), max(1, len(views) // config.axis_fit_views)):
         cam = seen[k][0]
         if len(cam) < 50:
@@ -116,17 +138,11 @@ def _revolved_rows(views: list[SpinView], seen: list[tuple[np.ndarray, np.ndarra
         inside = (row >= 0) & (row < n_h)
         rel, row = rel[inside], row[inside]
         residual = radius_residual(rel, (direction, np.zeros(3)), config.bin_m)
-        sector = (np.degrees(np.arctan2(rel @ e2, rel @ e1)) % 360.0 // config.axis_fit_sector_deg).astype(int)
-        cell = (row // per_cell) * n_sectors + sector
-        order = np.argsort(cell, kind="stable")
-        cells, start, count = np.unique(cell[order], return_index=True, return_counts=True)
-        median = np.array([np.median(residual[order][a:a + n]) for a, n in zip(start, count)])
-        bad = (count >= 8) & (np.abs(median) > 0.0015)
-        full = count >= 8
-        cell_row = cells // n_sectors
-        for rows_of, weight in ((off, bad), (total, full)):
-            np.add.at(rows_of, np.clip(cell_row * per_cell, 0, n_h - 1), count * weight)
-    cell_off = off[::per_cell] / np.maximum(total[::per_cell], 1)
+        cell_row, count, median = cell_medians(rel, direction, residual, row // per_cell,
+                                               config.axis_fit_sector_deg)
+        off += np.bincount(cell_row, weights=count * (np.abs(median) > 0.0015), minlength=n_cells)
+        total += np.bincount(cell_row, weights=count, minlength=n_cells)
+    cell_off = off / np.maximum(total, 1)
     return np.repeat(cell_off <= config.max_row_off_profile, per_cell)[:n_h]
 
 
