@@ -232,47 +232,63 @@ def spray_views(tmp_path_factory):
 
 
 def _true_axis(seq) -> tuple[np.ndarray, np.ndarray]:
-    """The generator's revolution axis (its object z axis through x = y = 0) in the views' object frame."""
+    """The generator's revolution axis in the views' object frame: its object z axis, through the centre of
+    the mesh's bottom ring (the generator centres each mesh on its bounding box, so a spray's nozzle moves
+    the box centre off the axis by ~3 mm)."""
+    import trimesh
+
+    vertices = trimesh.load(seq.gt_mesh_path, process=False).vertices
+    bottom = vertices[vertices[:, 2] < vertices[:, 2].min() + 1e-6]
     gt = seq.gt_poses()
     to_gt = invert_pose(gt[0]) @ canonical_first_pose(seq.depth_m(0), seq.K, seq.mask(0))
     from_gt = invert_pose(to_gt)
-    return from_gt[:3, :3] @ np.array([0.0, 0.0, 1.0]), from_gt[:3, 3]
+    centre = np.array([*bottom[:, :2].mean(axis=0), 0.0])
+    return from_gt[:3, :3] @ np.array([0.0, 0.0, 1.0]), from_gt[:3, :3] @ centre + from_gt[:3, 3]
 
 
 def _rows(views, seq, config=ON):
-    """The strip rows :func:`_revolved_rows` keeps, with each row's height (object frame, metres)."""
+    """The strip rows :func:`_revolved_rows` keeps, with each row's centre height along the true axis
+    (metres; the generator's centred z), in the height range the graph itself uses (:func:`strip_frame`)."""
     import gtr.pgo.spin_strips as strips
-    from gtr.geometry import transform_points
 
     axis = _true_axis(seq)
-    seen = [strips.masked_points(v, seq.K, config.erode_px) for v in views]
-    points = [strips.view_axis_point(v, cam, axis, config) for v, (cam, _) in zip(views, seen)]
-    every = np.concatenate([(transform_points(invert_pose(v.ob_in_cam), cam) - axis[1]) @ axis[0]
-                            for v, (cam, _) in zip(views, seen)])
-    h_lo, h_hi = np.percentile(every, 0.5), np.percentile(every, 99.5)
-    n_h = int(np.ceil((h_hi - h_lo) / config.bin_m))
-    kept = strips._revolved_rows(views, seen, points, axis[0], h_lo, n_h, config)
-    return kept, h_lo + (np.arange(n_h) + 0.5) * config.bin_m
+    frame = strips.strip_frame(views, seq.K, axis, config)
+    kept = strips._revolved_rows(views, frame.seen, frame.points, axis[0], frame.h_lo, frame.n_h, config)
+    return kept, frame.h_lo + (np.arange(frame.n_h) + 0.5) * config.bin_m
+
+
+def _spray_heights(seq) -> tuple[tuple[float, float], tuple[float, float]]:
+    """From the generator's spray (``gtr.synth.variants.random_spray``), in its centred z (metres): the height
+    from the nozzle's lower face up (nozzle and hood; the bounding-box top), and the printed body's range."""
+    import json
+
+    meta = json.loads((seq.root / "synth.json").read_text())["object"]
+    height, top = meta["shape"]["height_m"], meta["extents_m"][2] / 2
+    shift = top - height / 2   # the centring: the hood stands above the body's top
+    nozzle_low = height / 2 - 0.05 * height - 0.006 - shift
+    return (nozzle_low, top), (-height / 2 + 0.1 * height - shift, height / 4 - shift)
 
 
 def test_a_sprays_nozzle_and_hood_rows_are_left_out_of_its_strips(spray_views, can_views):
-    """The rows where the surface is not one of revolution (a spray's nozzle and hood, its top few cm) are
-    left out; the body is kept, and a can keeps nearly all of its rows."""
+    """The rows where the surface is not one of revolution (a spray's nozzle and hood: every row from the
+    nozzle's lower face up, heights from the generator's shape) are left out; the printed body is kept, and
+    a can keeps nearly all of its rows."""
     views, seq = spray_views
     kept, heights = _rows(views, seq)
-    top = heights[np.argmax(np.abs(heights))] > 0   # the nozzle end: the far end of the axis from the base
-    span = heights.max() - heights.min()
-    along = (heights - heights.min()) / span if top else (heights.max() - heights) / span
-    assert not kept[along > 0.93].any(), kept   # the nozzle and hood (the top 7 %)
-    assert kept[(along > 0.15) & (along < 0.7)].mean() > 0.95   # the printed body
+    (nozzle_low, top), (body_low, body_high) = _spray_heights(seq)
+    above_nozzle = heights - ON.bin_m / 2 > nozzle_low
+    assert above_nozzle.sum() >= 5 and not kept[above_nozzle].any(), (heights[kept].max(), nozzle_low)
+    body = (heights > body_low) & (heights < body_high)
+    assert body.sum() > 40 and kept[body].mean() > 0.95, kept[body].mean()
     can_kept, _ = _rows(*can_views)
     assert can_kept.mean() > 0.85, can_kept.mean()
 
 
 def test_the_revolved_rows_correct_a_sprays_drift_and_fall_back_to_every_row(spray_views, monkeypatch):
     """Under a 0.4°/frame under-turn (18.8° at the end) the spray's turn is corrected on its revolved rows:
-    measured median 0.81°, worst 1.96° (every row: 0.80° / 3.07°, session 29); where those rows alone
-    decline, the graph runs again on every row and returns what that gives."""
+    measured median 0.78°, worst 2.01° (every row: 4.83° / 13.90°, about the axis through the body's bottom
+    ring; session 29 measured 0.81 / 1.96 and 0.80 / 3.07° about the bounding-box centre, 3 mm off it); where
+    those rows alone decline, the graph runs again on every row and returns what that gives."""
     import gtr.pgo.spin as spin
 
     views, seq = spray_views
