@@ -25,6 +25,7 @@ class SpinGraphConfig:
     axis_fit_cell_m: float = 0.008    # cells: this along the axis ...
     axis_fit_sector_deg: float = 20.0  # ... by this around it; a cell's median residual counts
     axis_ratio: float = 0.03          # the fused model is axis-symmetric: its weakest rotation below this share
+    axis_prefixes: tuple[float, ...] = (0.5, 0.25)   # no axis in the whole run's model: try these first shares
     voxel_m: float = 0.004            # fused model for the axis
     bin_deg: float = 1.0              # unwrapped strip: angle bins ...
     bin_m: float = 0.002              # ... and height bins
@@ -37,6 +38,7 @@ class SpinGraphConfig:
     trim_deg: float = 8.0             # drop the strip's first and last degrees in angle
     max_off_axis_share: float = 0.5   # ... and, for the constant-rate prior, at most this share of the turn
     pure_spin_deg: float = 3.0        # keyframes differing by a rotation about the axis up to this off-axis part
+    still_off_axis_deg: float = 0.3   # a step this little off the axis is a possible spin whatever its turn
     background_views: int = 24        # static shading: median of up to this many pure-spin partners
     min_background_views: int = 6
     sigma_px: float = 2.0             # local normalisation of the print image
@@ -46,6 +48,7 @@ class SpinGraphConfig:
     exclusion_deg: float = 2.0
     static_template: bool = False     # subtract the strips' median at the same camera angle
     static_exclusion_deg: float = 3.0  # ignore the correlation where camera-fixed appearance lines up
+    still_pairs: bool = True          # measure pairs the tracker turned less than twice that too (session 30)
     min_coverage: float = 0.5         # pairs kept (near, or far ones within their gate) span at least this share of
                                       # the pure-spin keyframe intervals
     min_near_agreement: float = 0.96  # ... and this share of them lie within 3° of the solution (self-consistent print)
@@ -64,11 +67,13 @@ class SpinGraphConfig:
     min_measured: int = 3             # keyframes with a print strip needed to do anything
     align_axes: bool = True           # before the spin: each keyframe turned so that its pose's axis lies on the axis
     align_min_deg: float = 1.0        # its own mantle shows, where the two differ by more than this (session 27)
+    align_max_deg: float = 20.0       # ... and by at most this (an end-on view's mantle can fit a perpendicular axis)
 
     def __post_init__(self) -> None:
         if self.rate_of not in ("turn", "correction"):
             raise ValueError(f"spin.rate_of must be turn or correction, got {self.rate_of!r}")
         object.__setattr__(self, "kernel_deg", tuple(float(k) for k in self.kernel_deg))
+        object.__setattr__(self, "axis_prefixes", tuple(float(k) for k in self.axis_prefixes))
 
 
 @dataclass

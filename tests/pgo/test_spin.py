@@ -121,6 +121,60 @@ def test_each_keyframes_axis_is_turned_onto_the_one_its_own_mantle_shows(can_vie
     assert np.median(after) < 0.3 and after.max() < 0.6, (np.median(after), after.max())
     untouched = aligned_to_own_axes(swung, seq.K, axis, SpinGraphConfig(align_min_deg=6.0))
     assert all(a is b for a, b in zip(untouched, swung))
+    # A turn over ``align_max_deg`` is not made (an end-on view's mantle can fit a perpendicular axis).
+    capped = aligned_to_own_axes(swung, seq.K, axis, SpinGraphConfig(align_max_deg=1.5))
+    assert all(a is b for a, b in zip(capped, swung))
+
+
+def test_the_axis_is_found_on_the_first_keyframes_when_later_ones_smear_the_model(can_views):
+    """The second half of the keyframes swung 45° off the axis (a lost stretch): the whole run's fused model
+    shows no axis, its first half does (``axis_prefixes``), and that is the true axis."""
+    from gtr.geometry import make_pose, rotation_about
+
+    views, seq = can_views
+    axis = _true_axis(seq)
+    side = np.cross(axis[0], [1.0, 0.0, 0.0])
+    side /= np.linalg.norm(side)
+    smeared = []
+    for v in views:
+        turn = rotation_about(side, np.radians(45.0 * np.clip((v.index - 24) / 12, 0.0, 1.0)))
+        smeared.append(SpinView(v.index, v.gray, v.depth_m, v.mask,
+                                v.ob_in_cam @ make_pose(turn, axis[1] - turn @ axis[1])))
+    assert symmetry_axis(smeared, seq.K, SpinGraphConfig(enabled=True, axis_prefixes=())) is None
+    found = symmetry_axis(smeared, seq.K, ON)
+    assert found is not None
+    assert np.degrees(np.arccos(min(1.0, abs(found[0] @ axis[0])))) < 0.2
+
+
+def test_a_turn_the_tracker_read_as_still_is_measured_and_a_still_can_is_left_alone(can_views, tmp_path_factory):
+    """Every pose holding frame 0's spin while the can turns 7.5° per frame (a tracker that reads a plain
+    can as still): with the defaults the graph corrects the turn (measured median 1.91°, worst 2.31°, session
+    30); without ``still_pairs`` it finds no pair, with it but without ``still_off_axis_deg`` the still steps
+    hold the correction and it declines. A can that does stand still gets no pair and no correction."""
+    import gtr.pgo.spin as spin
+
+    views, seq = can_views
+    truth = [v.ob_in_cam.copy() for v in views]
+    axis = _true_axis(seq)
+    still = [SpinView(v.index, v.gray, v.depth_m, v.mask, v.ob_in_cam @ spin_about(axis, -7.5 * v.index))
+             for v in views]
+    assert _spin_errors(still, truth, axis)[10] > 70
+
+    def corrected(config):
+        result = spin._spin_corrections(still, seq.K, axis, config)
+        moved = [SpinView(v.index, v.gray, v.depth_m, v.mask, result.poses.get(v.index, v.ob_in_cam)) for v in still]
+        return _spin_errors(moved, truth, axis), result
+
+    errors, result = corrected(ON)
+    assert result.declined == "" and np.median(errors) < 2.5 and errors.max() < 3.0, (np.median(errors), errors.max())
+    assert corrected(SpinGraphConfig(enabled=True, still_pairs=False))[1].declined == "no pair of strips matched"
+    assert corrected(SpinGraphConfig(enabled=True, still_off_axis_deg=0.0))[1].declined.startswith("near pairs")
+
+    spec = SynthSpec(object="can", frames=24, seed=1009, variety="random", noise="real",
+                     trajectory=TurntableTrajectory(turn_fraction=1.0, turn_deg=0.0, drift_m=(0.0, 0.0, 0.0)))
+    standing, standing_seq = _views(tmp_path_factory, "still_can", spec)
+    result = spin._spin_corrections(standing, standing_seq.K, _true_axis(standing_seq), ON)
+    assert result.pairs == 0 and not result.poses
 
 
 def test_a_turn_that_a_few_pairs_span_alone_declines_the_graph(can_views, monkeypatch):
