@@ -56,10 +56,6 @@ class SpinGraphConfig:
                                           # interval: a few far pairs let through the gap-widened gate would span
                                           # the turn alone (dev noisy bottle s1003: 4 pairs for 96 intervals, 10 → 65°)
     near_keyframes: int = 6           # pairs up to this many keyframes apart set the corrections ...
-    chain_offsets: bool = False       # far pairs that agree set the offset of a near-pair chain nothing else ties
-                                      # to keyframe 0 (session 30: tried, off until measured on every split)
-    chain_min_pairs: int = 2          # ... at least this many of them ...
-    chain_agree_deg: float = 5.0      # ... within this of their median
     far_gate_deg: float = 5.0         # ... farther pairs must agree within max(this,
     far_gate_per_keyframe: float = 0.3  # this × keyframes apart) + this many degrees per turning keyframe
     far_gate_per_gap_deg: float = 1.5   # interval between them that no near pair spans (there the near chain is

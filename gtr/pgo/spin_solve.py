@@ -32,9 +32,6 @@ class SolveSettings(Protocol):
     rate_weight: float
     hold_weight: float
     kernel_deg: tuple[float, ...]
-    chain_offsets: bool
-    chain_min_pairs: int
-    chain_agree_deg: float
 
 
 @dataclass
@@ -59,9 +56,6 @@ def solve_corrections(pairs: list[Pair], pure: list[bool], frames: list[int], tu
     if not near:
         return None
     delta = _solve(n, near, pure, frames, config, turned=turned)
-    if config.chain_offsets:
-        delta = _chain_offsets(delta, near, [p for p in pairs if p[1] - p[0] > config.near_keyframes], n,
-                               config.chain_min_pairs, config.chain_agree_deg)
     turning = np.array(pure[1:], bool)
     # Turning intervals no near pair spans, counted up to each keyframe: the far gate widens per one crossed.
     unmeasured = np.concatenate([[0], np.cumsum(turning & ~_spanned(near, n))])
@@ -74,50 +68,6 @@ def solve_corrections(pairs: list[Pair], pure: list[bool], frames: list[int], tu
     spanned = _spanned(near + far, n)
     coverage = float(spanned[turning].mean()) if turning.any() else 0.0
     return SpinSolution(delta, near, far, _share_explained(delta, pairs), coverage, _share_explained(delta, near))
-
-
-def _chain_offsets(delta: np.ndarray, near: list[Pair], far: list[Pair], n: int, min_pairs: int,
-                   agree_deg: float) -> np.ndarray:
-    """``delta`` with each chain of keyframes the near pairs connect (and that does not hold keyframe 0)
-    moved as a whole where at least ``min_pairs`` far pairs to keyframe 0's side agree, within
-    ``agree_deg``, that it is off by the same angle: nothing but the priors ties such a chain's level to
-    keyframe 0, and a constant-rate ramp across an unmeasured stretch costs them nothing."""
-    parent = list(range(n))
-
-    def root(k: int) -> int:
-        while parent[k] != k:
-            parent[k] = parent[parent[k]]
-            k = parent[k]
-        return k
-
-    for i, j, _, _ in near:
-        parent[root(i)] = root(j)
-    delta = delta.copy()
-    moved = True
-    while moved:   # chains joined to keyframe 0's side, one at a time, the best-supported first
-        moved = False
-        base = root(0)
-        votes: dict[int, list[float]] = {}
-        for i, j, d, _ in far:
-            a, b = root(i), root(j)
-            if a == b or base not in (a, b):
-                continue
-            other, sign = (b, 1.0) if a == base else (a, -1.0)
-            votes.setdefault(other, []).append(sign * float(wrap_deg(delta[j] - delta[i] - d)))
-        best = None
-        for chain, offsets in votes.items():
-            offsets = np.asarray(offsets)
-            centre = float(wrap_deg(offsets[0] + np.median(wrap_deg(offsets - offsets[0]))))   # on the circle
-            agree = int((np.abs(wrap_deg(offsets - centre)) <= agree_deg).sum())
-            if agree >= min_pairs and (best is None or agree > best[2]):
-                best = (chain, centre, agree)
-        if best is not None:
-            chain, centre, _ = best
-            members = np.array([root(k) == chain for k in range(n)])
-            delta[members] -= centre
-            parent[chain] = base
-            moved = True
-    return delta
 
 
 def _spanned(pairs: list[Pair], n: int) -> np.ndarray:

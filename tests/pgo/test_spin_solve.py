@@ -52,25 +52,3 @@ def test_a_lone_spin_step_inside_the_tilt_stays_tied_to_its_neighbours():
 def test_no_near_pair_gives_no_solution():
     pure = [False] + [True] * 9
     assert solve_corrections([(0, 9, 5.0, 0.5)], pure, list(range(10)), np.zeros(10), SpinGraphConfig()) is None
-
-
-def test_far_pairs_that_agree_set_the_offset_of_a_chain_nothing_else_ties_to_the_first_keyframe():
-    """Development can s1009's start (session 30): the tracker turned 2°/keyframe of a true 4° (δ_k = −2k),
-    no near pair over keyframes 0–14, a hold step at keyframe 13, near pairs from 15 on, and three far pairs
-    from the first keyframes that measure the chain's offset. The priors leave that offset free (a ramp
-    costs the constant-rate rows nothing), and the far gate judges the far pairs against the near solution;
-    with ``chain_offsets`` the agreeing far pairs set it."""
-    true = -2.0 * np.arange(N)
-    turned = -2.0 * np.arange(N)
-    pure = [False] + [True] * (N - 1)
-    pure[13] = False
-    pairs = _near_pairs(true, 15, N - 1) + [(0, 40, float(true[40]), 0.4), (0, 50, float(true[50]), 0.4),
-                                             (14, 55, float(true[55] - true[14]), 0.4)]
-    config = dataclasses.replace(SpinGraphConfig(), chain_offsets=True)
-    errors = np.abs(solve_corrections(pairs, pure, list(range(N)), turned, config).delta - true)
-    # The chain exact; before it the prior's ramp, 4° off at the hold step (the truth turned there).
-    assert errors[14:].max() < 0.5 and errors.max() < 4.5, errors
-    default = solve_corrections(pairs, pure, list(range(N)), turned, SpinGraphConfig())
-    assert np.abs(default.delta - true)[15:].min() > 60   # measured 68.1°: the chain's offset left to the ramp
-    alone = solve_corrections(pairs[:-2], pure, list(range(N)), turned, config)   # one far pair: no consensus
-    assert np.abs(alone.delta - true)[15:].min() > 60
