@@ -24,6 +24,7 @@ from typing import Callable
 
 import cv2
 import numpy as np
+import open3d as o3d
 from scipy.spatial.transform import Rotation
 
 from gtr.geometry import make_pose
@@ -75,9 +76,10 @@ def symmetry_axis(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig,
     model out of symmetry (noisy held-out can s2002: weakest-rotation share 0.24 at the tracked poses, 0.005
     at the truth's, 0.002 over the first third), while each keyframe's own mantle still shows its axis."""
     sampled = views[::max(1, len(views) // 24)]
+    clouds = [(frame_cloud(view.depth_m, K, view.mask, config.voxel_m), view.ob_in_cam) for view in sampled]
     axis, model = None, None
     for share in (1.0,) + tuple(config.axis_prefixes):   # a smeared tilt can hide the axis of the whole run
-        model = _fused_model(sampled[:max(1, int(round(share * len(sampled))))], K, config.voxel_m)
+        model = _fused_model(clouds[:max(1, int(round(share * len(clouds))))], config.voxel_m)
         if len(model) < 100:
             return None
         axis = blind_rotation_axis(np.eye(4), GeometricTarget(model.points, model.points, model.normals),
@@ -95,13 +97,13 @@ def symmetry_axis(views: list[SpinView], K: np.ndarray, config: SpinGraphConfig,
     return axis
 
 
-def _fused_model(views: list[SpinView], K: np.ndarray, voxel_m: float) -> ObjectModel:
-    """The views' masked depth fused at their poses (object frame)."""
+def _fused_model(clouds: list[tuple[o3d.geometry.PointCloud, np.ndarray]], voxel_m: float) -> ObjectModel:
+    """Camera-frame clouds (:func:`frame_cloud`) fused at their poses (object-in-camera) into one object-frame
+    model; each view's cloud is computed once and shared by the whole run's model and its prefixes'."""
     model = ObjectModel(voxel_m)
-    for view in views:
-        cloud = frame_cloud(view.depth_m, K, view.mask, voxel_m)
+    for cloud, ob_in_cam in clouds:
         if len(cloud.points):
-            model.add(cloud, view.ob_in_cam)
+            model.add(cloud, ob_in_cam)
     return model
 
 
