@@ -122,9 +122,10 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
             log.info("spin graph: spin not corrected (%s); %d keyframes turned onto their own surface's axis "
                      "(%.1f s)", spin["declined"], spin.get("axes_aligned", 0), spin["seconds"])
         else:
-            log.info("spin graph: %d keyframes corrected (largest %.1f°; %d keyframes with a print strip, %d pairs "
+            log.info("spin graph: %d keyframes corrected (largest %.1f°; %d keyframes with a %s strip, %d pairs "
                      "spanning %.0f%% of the turn; %.1f s)", spin["keyframes_moved"], spin["max_correction_deg"],
-                     spin["measured"], spin["pairs"], 100 * spin["coverage"], spin["seconds"])
+                     spin["measured"], "shape" if spin.get("from_shape") else "print", spin["pairs"],
+                     100 * spin["coverage"], spin["seconds"])
     if tracked["resumed_at"] is not None:
         log.info("tracking resumed at frame %d", tracked["resumed_at"])
     summary = write_pose_outputs(str(store_path), str(out_dir))

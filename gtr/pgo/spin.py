@@ -12,7 +12,9 @@ comes back is tied to the keyframes that saw it a turn earlier. A robust 1-D lea
 corrections δ (graduated Cauchy kernel; a constant-rate prior where a keyframe is a pure spin from the
 previous one, a constant-correction prior elsewhere; δ = 0 at the first keyframe, which defines the
 object frame) gives every keyframe's correction T ← T · S(δ), S the rotation by δ about the axis
-(object frame). Frames between keyframes keep their pose relative to their keyframe. Degrees, metres;
+(object frame). Where the print strips decline, the same graph runs on each keyframe's shape strip: its
+depth out of the radius profile (a spray's nozzle and hood), which turns with the object and carries no
+shading. Frames between keyframes keep their pose relative to their keyframe. Degrees, metres;
 poses are object-in-camera 4x4 (OpenCV camera). The axis itself: ``spin_axis``; the strips: ``spin_strips``;
 the solve: ``spin_solve``.
 """
@@ -32,7 +34,8 @@ from gtr.tracking.direct import GeometricTarget, blind_rotation_axis
 from gtr.tracking.object_model import ObjectModel, frame_cloud
 from gtr.pgo.spin_config import SpinGraphConfig, SpinView
 from gtr.pgo.spin_axis import MANTLE_XTOL, axis_fit, refine_axis, spin_about, wrap_deg
-from gtr.pgo.spin_strips import Strip, remove_static_template, strip_frame, unwrapped_strips
+from gtr.pgo.spin_strips import (Strip, StripFrame, remove_static_template, shape_strips, strip_frame,
+                                 unwrapped_strips)
 from gtr.pgo.spin_solve import solve_corrections
 from gtr.results import FLAG_LOST, FLAG_LOW_TEXTURE
 
@@ -51,7 +54,7 @@ class SpinGraphResult:
     corrections_deg: dict[int, float]     # keyframe index -> δ (degrees about the axis, object frame)
     poses: dict[int, np.ndarray]          # keyframe index -> corrected pose (only keyframes that moved)
     axis_obj: tuple[np.ndarray, np.ndarray] | None   # (unit direction, point) in the object frame
-    measured: int                         # keyframes with a print strip
+    measured: int                         # keyframes with a print strip (a shape strip with ``from_shape``)
     pairs: int                            # pair measurements kept
     agreement: float = 0.0                # share of all measured pairs within 3° of the solution
     coverage: float = 0.0                 # share of the pure-spin keyframe intervals inside a kept pair
@@ -60,6 +63,7 @@ class SpinGraphResult:
     axes_aligned: int = 0                 # keyframes turned onto their own surface's axis (in ``poses`` even when
                                           # the spin was declined)
     rows_left_out: int = 0                # strip rows (heights) off the surface of revolution the result did not use
+    from_shape: bool = False              # measured on the shape strips (the print strips declined)
 
     @property
     def max_correction_deg(self) -> float:
@@ -243,18 +247,44 @@ def _spin_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndarr
     noisy development spray s1003, 102° tracked, needs its nozzle rows to find pairs at all)."""
     about, off_axis = _spin_table(views, axis[0])
     frame = strip_frame(views, K, axis, config)   # shared by both runs
+    result = None
     if config.max_row_off_profile < 1:
         strips, left_out = unwrapped_strips(views, K, axis, off_axis, config, frame, revolved_only=True)
         result = _corrections_from(views, strips, about, off_axis, axis, config)
         result.rows_left_out = left_out
-        if not result.declined or not left_out:
-            return result
-    strips, _ = unwrapped_strips(views, K, axis, off_axis, config, frame)
-    return _corrections_from(views, strips, about, off_axis, axis, config)
+        if not left_out:
+            return result if not result.declined else _shape_fallback(views, result, about, off_axis, axis, frame,
+                                                                     config)
+    if result is None or result.declined:
+        strips, _ = unwrapped_strips(views, K, axis, off_axis, config, frame)
+        result = _corrections_from(views, strips, about, off_axis, axis, config)
+    return result if not result.declined else _shape_fallback(views, result, about, off_axis, axis, frame, config)
+
+
+def _shape_fallback(views: list[SpinView], declined: SpinGraphResult, about: np.ndarray, off_axis: np.ndarray,
+                    axis: tuple[np.ndarray, np.ndarray], frame: StripFrame | None, config: SpinGraphConfig
+                    ) -> SpinGraphResult:
+    """Where the print strips decline: the same graph on the keyframes' shape strips (:func:`shape_strips`:
+    depth off the surface of revolution, a spray's nozzle and hood), under the same gates; ``declined``
+    where that declines too or ``shape_pairs`` is off. A plain print gives the correlation nothing but
+    shading to read (development spray s1009: 34 % of its near pairs within 3° of the truth, 62 % on every
+    row); the nozzle
+    turns with the object and carries no shading."""
+    if not config.shape_pairs:
+        return declined
+    shapes = shape_strips(views, axis, config, frame)
+    if sum(s is not None for s in shapes) < config.min_measured:
+        return declined
+    result = _corrections_from(views, shapes, about, off_axis, axis, config, config.shape_max_view_deg)
+    if result.declined:
+        return declined
+    result.from_shape = True
+    return result
 
 
 def _corrections_from(views: list[SpinView], strips: list[Strip | None], about: np.ndarray, off_axis: np.ndarray,
-                      axis: tuple[np.ndarray, np.ndarray], config: SpinGraphConfig) -> SpinGraphResult:
+                      axis: tuple[np.ndarray, np.ndarray], config: SpinGraphConfig, max_view_deg: float = 180.0
+                      ) -> SpinGraphResult:
     """:func:`_spin_corrections` from the keyframes' strips (``_spin_table``'s ``about`` / ``off_axis``)."""
     measured = [i for i, s in enumerate(strips) if s is not None]
     if config.static_template and len(measured) >= config.min_background_views:
@@ -262,7 +292,7 @@ def _corrections_from(views: list[SpinView], strips: list[Strip | None], about: 
     if len(measured) < config.min_measured:
         return SpinGraphResult({}, {}, axis, len(measured), 0, declined=f"{len(measured)} print strips")
     static = {(i, j): -float(about[i, j]) for a, i in enumerate(measured) for j in measured[a + 1:]}
-    pairs = _pair_measurements(strips, measured, static, config)
+    pairs = _pair_measurements(strips, measured, static, config, max_view_deg)
     if not pairs:
         return SpinGraphResult({}, {}, axis, len(measured), 0, declined="no pair of strips matched")
     pure = [False] + [_turning(about[k - 1, k], off_axis[k - 1, k], config.pure_spin_deg, config.max_off_axis_share,
@@ -318,13 +348,15 @@ def _turning(about_deg: float, off_axis_deg: float, tol_deg: float, max_share: f
 
 # ------------------------------------------------------------------------------------------ pairs
 def _pair_measurements(strips: list[Strip | None], measured: list[int], static: dict[tuple[int, int], float],
-                       config: SpinGraphConfig) -> list[tuple[int, int, float, float]]:
+                       config: SpinGraphConfig, max_view_deg: float = 180.0) -> list[tuple[int, int, float, float]]:
     """(i, j, δ_j − δ_i in degrees, weight) for every pair of strips with a distinct correlation peak.
     ``static[(i, j)]`` is the shift at which appearance fixed to the camera (shading the background did not
     remove, a busy print's median) lines up: the correlation there is ignored (±``static_exclusion_deg``).
     Pairs the tracker turned less than twice that apart are measured only with ``still_pairs``: a tracker
     that reads a plain can as still while it turns leaves the print's shift as the only peak outside the
-    exclusion (noisy held-out bottle s2003, 83° tracked), and a truly still object leaves no distinct one."""
+    exclusion (noisy held-out bottle s2003, 83° tracked), and a truly still object leaves no distinct one.
+    Pairs the tracker turned more than ``max_view_deg`` apart (mod 360°) are not measured (the shape
+    strips: a protrusion seen from two sides shows two parts of it, and the pair reads their offset)."""
     n_t = strips[measured[0]].values.shape[1]
     spectra = {}
     for i in measured:
@@ -345,6 +377,8 @@ def _pair_measurements(strips: list[Strip | None], measured: list[int], static: 
             energy_b = np.fft.irfft((np.conj(ma) * qb).sum(0), n=n_t)
             ncc = corr / np.sqrt(np.maximum(energy_a * energy_b, 1e-12))
             ncc[overlap < config.min_overlap * min(strips[i].valid.sum(), strips[j].valid.sum())] = -1.0
+            if abs(wrap_deg(static[(i, j)])) > max_view_deg:   # seen from too different directions
+                continue
             if config.static_exclusion_deg > 0:
                 if abs(static[(i, j)]) < 2 * config.static_exclusion_deg and not config.still_pairs:
                     continue

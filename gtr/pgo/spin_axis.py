@@ -46,13 +46,16 @@ def cell_medians(rel: np.ndarray, direction: np.ndarray, residual: np.ndarray, r
     return cells[full] // n_sectors, count[full], median
 
 
-def radius_residual(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: float) -> np.ndarray:
-    """Each point's radius about ``axis`` minus the median radius of its height bin (metres)."""
+def radius_residual(points: np.ndarray, axis: tuple[np.ndarray, np.ndarray], bin_m: float,
+                    bins: np.ndarray | None = None) -> np.ndarray:
+    """Each point's radius about ``axis`` minus the median radius of its height bin (metres): ``bin_m`` from
+    the lowest point, or the given non-negative ``bins`` [P] (ints)."""
     d, c = axis
     rel = points - c
     h = rel @ d
     r = np.linalg.norm(rel - h[:, None] * d, axis=1)
-    bins = np.floor((h - h.min()) / bin_m).astype(int)
+    if bins is None:
+        bins = np.floor((h - h.min()) / bin_m).astype(int)
     order = _by_bin_then_value(bins, r)   # per-bin median radius: a nozzle or a handle does not pull it
     starts = np.searchsorted(bins[order], np.arange(bins.max() + 1))
     ends = np.searchsorted(bins[order], np.arange(bins.max() + 1), side="right")

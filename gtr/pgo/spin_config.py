@@ -49,6 +49,15 @@ class SpinGraphConfig:
     static_template: bool = False     # subtract the strips' median at the same camera angle
     static_exclusion_deg: float = 3.0  # ignore the correlation where camera-fixed appearance lines up
     still_pairs: bool = True          # measure pairs the tracker turned less than twice that too (session 30)
+    shape_pairs: bool = True          # where the print declines: the graph on each keyframe's shape strip, its
+    shape_row_off_m: float = 0.006    # points out of the radius profile by more than ``shape_min_residual_m``
+    shape_min_residual_m: float = 0.004  # on the heights where over ``max_row_off_profile`` of the cells lie
+    shape_clip_m: float = 0.02        # this far off (a nozzle), binned by how far out up to ``shape_clip_m``
+    shape_min_bins: int = 20          # (those beyond in the last bin); at least this many bins occupied
+    shape_max_band_share: float = 0.5  # a strip row occupied over more than this share of the view's angles,
+    shape_max_width_deg: float = 90.0  # or more than this, is a band round the axis (a can's rim): left empty
+    shape_max_view_deg: float = 45.0  # shape pairs only between keyframes the tracker turned at most this apart
+                                      # (mod 360°): a protrusion seen from two sides shows two parts of it
     min_coverage: float = 0.5         # pairs kept (near, or far ones within their gate) span at least this share of
                                       # the pure-spin keyframe intervals
     min_near_agreement: float = 0.96  # ... and this share of them lie within 3° of the solution (self-consistent print)

@@ -115,8 +115,86 @@ def unwrapped_strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.nd
     return strips, int(np.count_nonzero(~revolved))
 
 
+def shape_strips(views: list[SpinView], axis_obj: tuple[np.ndarray, np.ndarray], config: SpinGraphConfig,
+                 frame: StripFrame | None) -> list[Strip | None]:
+    """Every keyframe's shape strip in ``frame``: where its masked points stand out of the radius profile (a
+    spray's nozzle and hood), as occupancy. Heights: those whose cells lie more than ``shape_row_off_m``
+    off the profile in over ``max_row_off_profile`` of the points (:func:`_revolved_rows`), and one cell
+    around. A point counts where its radius about the view's own axis point exceeds the median radius of
+    its 2 mm row by more than ``shape_min_residual_m``; rows of the strip are height × how far out (``bin_m``
+    steps, up to ``shape_clip_m``), columns ``bin_deg`` of angle, blurred by one bin. Occupancy, not the
+    mean residual per bin: two views of a protrusion see different faces of it, and a mean reads that as a
+    turn toward the camera (a plain spray at its true poses: −0.37° per 7.5° step; occupied bins −0.15°). A
+    strip row occupied over more than ``shape_max_band_share`` of the angles the view sees at that height,
+    or over ``shape_max_width_deg``, is a band round the axis (a can's rim) and emptied. None where fewer
+    than ``shape_min_bins`` bins are occupied (a can, a bottle, a view with its nozzle behind). Depth turns
+    with the object and carries no shading: on a plain print it is all that does."""
+    if frame is None:
+        return [None] * len(views)
+    direction = axis_obj[0]
+    e1, e2 = perpendicular_basis(direction)
+    n_t = int(round(360.0 / config.bin_deg))
+    off_rows = ~_revolved_rows(views, frame.seen, frame.points, direction, frame.h_lo, frame.n_h, config,
+                               off_m=config.shape_row_off_m)
+    reach = max(1, int(round(config.axis_fit_cell_m / config.bin_m)))   # and one cell around (a hood's top)
+    off_rows = np.convolve(off_rows.astype(float), np.ones(2 * reach + 1), mode="same") > 0
+    if not off_rows.any():
+        return [None] * len(views)
+    points = frame.points
+    if config.recentre:
+        points = [_revolved_axis_point(view, cam, point_k, direction, ~off_rows, frame.h_lo, config)
+                  for view, (cam, _), point_k in zip(views, frame.seen, frame.points)]
+    row_of = np.cumsum(off_rows) - 1            # strip row of each off-profile height row
+    n_res = max(1, int(np.ceil((config.shape_clip_m - config.shape_min_residual_m) / config.bin_m)))
+    n_off = int(off_rows.sum())
+    n_rows = n_off * n_res
+    strips: list[Strip | None] = []
+    for k, view in enumerate(views):
+        cam = frame.seen[k][0]
+        if len(cam) < 50:
+            strips.append(None)
+            continue
+        rel = transform_points(invert_pose(view.ob_in_cam), cam) - points[k]
+        row = np.floor((rel @ direction - frame.h_lo) / config.bin_m).astype(int)
+        inside = (row >= 0) & (row < frame.n_h)
+        rel, row = rel[inside], row[inside]
+        if len(rel) < 50:
+            strips.append(None)
+            continue
+        residual = radius_residual(rel, (direction, np.zeros(3)), config.bin_m, bins=row)
+        col = np.floor(np.degrees(np.arctan2(rel @ e2, rel @ e1)) % 360.0 / config.bin_deg).astype(int) % n_t
+        in_rows = off_rows[row] & (residual > -config.shape_min_residual_m)   # the mantle, not a lid inside it
+        window = np.bincount(row_of[row[in_rows]] * n_t + col[in_rows], minlength=n_off * n_t)
+        window = (window.reshape(n_off, n_t) > 0).sum(1)          # angle bins this view sees per height
+        keep = in_rows & (residual > config.shape_min_residual_m)
+        row, col, residual = row[keep], col[keep], residual[keep]
+        res_bin = np.minimum(((residual - config.shape_min_residual_m) / config.bin_m).astype(int), n_res - 1)
+        flat = (row_of[row] * n_res + res_bin) * n_t + col
+        occupied = np.bincount(flat, minlength=n_rows * n_t).reshape(n_rows, n_t) > 0
+        # A band round the axis (a can's rim, a lid's step) fills its row across the view's window: it
+        # turns with the camera's window, not with the object.
+        band = occupied.sum(1) > np.minimum(config.shape_max_band_share * np.repeat(window, n_res),
+                                            config.shape_max_width_deg / config.bin_deg)
+        occupied[band] = False
+        if occupied.sum() < config.shape_min_bins:
+            strips.append(None)
+            continue
+        blurred = _blur_angle(occupied.astype(np.float32))
+        strips.append(Strip(blurred, np.ones_like(blurred)))
+    return strips
+
+
+def _blur_angle(grid: np.ndarray, sigma_bins: float = 1.0) -> np.ndarray:
+    """Circular Gaussian blur along the angle axis (axis 1)."""
+    reach = int(np.ceil(3 * sigma_bins))
+    weights = np.exp(-0.5 * (np.arange(-reach, reach + 1) / sigma_bins) ** 2)
+    weights /= weights.sum()
+    return sum(w * np.roll(grid, shift, axis=1) for shift, w in zip(range(-reach, reach + 1), weights))
+
+
 def _revolved_rows(views: list[SpinView], seen: list[tuple[np.ndarray, np.ndarray]], points: list[np.ndarray],
-                   direction: np.ndarray, h_lo: float, n_h: int, config: SpinGraphConfig) -> np.ndarray:
+                   direction: np.ndarray, h_lo: float, n_h: int, config: SpinGraphConfig,
+                   off_m: float = 0.0015, shares: bool = False) -> np.ndarray:
     """[n_h] bool: the strip rows (``bin_m`` heights from ``h_lo`` along ``direction``, object frame) where the
     object is a surface of revolution. On every (n // ``axis_fit_views``)-th keyframe its masked points
     (``seen``) about its own axis point (``points``) are counted in cells of ``axis_fit_cell_m`` along the
@@ -140,9 +218,11 @@ def _revolved_rows(views: list[SpinView], seen: list[tuple[np.ndarray, np.ndarra
         residual = radius_residual(rel, (direction, np.zeros(3)), config.bin_m)
         cell_row, count, median = cell_medians(rel, direction, residual, row // per_cell,
                                                config.axis_fit_sector_deg)
-        off += np.bincount(cell_row, weights=count * (np.abs(median) > 0.0015), minlength=n_cells)
+        off += np.bincount(cell_row, weights=count * (np.abs(median) > off_m), minlength=n_cells)
         total += np.bincount(cell_row, weights=count, minlength=n_cells)
     cell_off = off / np.maximum(total, 1)
+    if shares:
+        return cell_off
     return np.repeat(cell_off <= config.max_row_off_profile, per_cell)[:n_h]
 
 

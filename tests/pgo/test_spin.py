@@ -376,3 +376,54 @@ def test_the_revolved_rows_correct_a_sprays_drift_and_fall_back_to_every_row(spr
     fallback = spin._spin_corrections(drifted, seq.K, axis, ON)
     assert len(calls) == 2 and fallback.declined == every_row[1].declined
     assert fallback.corrections_deg == every_row[1].corrections_deg
+
+
+@pytest.fixture(scope="module")
+def plain_spray_views(tmp_path_factory):
+    # A randomised spray (dev seed) with a nearly plain print, turning 7.5° per frame, no tilt.
+    spec = SynthSpec(object="spray", frames=48, seed=1009, variety="random",
+                     trajectory=TurntableTrajectory(turn_fraction=1.0))
+    return _views(tmp_path_factory, "plain_spray", spec)
+
+
+def test_a_plain_sprays_turn_is_measured_on_its_nozzle_where_the_print_declines(plain_spray_views):
+    """On a nearly plain print the print strips' near pairs read shading (81 % consistent: declined); the
+    shape strips (the nozzle and hood, out of the radius profile) measure the turn instead. Under a
+    0.4°/frame under-turn (9.4° median, 18.8° at the end) measured 1.55° / 3.72° (median / worst; 2.62° /
+    5.59° with pairs between keyframes seen from any direction, 8.05° / 16.07° with the mean residual per bin
+    instead of occupancy); ``shape_pairs`` off leaves the drift."""
+    import gtr.pgo.spin as spin
+
+    views, seq = plain_spray_views
+    truth = [v.ob_in_cam.copy() for v in views]
+    axis = _true_axis(seq)
+    drifted = [SpinView(v.index, v.gray, v.depth_m, v.mask, v.ob_in_cam @ spin_about(axis, 0.4 * v.index))
+               for v in views]
+    before = _spin_errors(drifted, truth, axis)
+    off = spin._spin_corrections(drifted, seq.K, axis, SpinGraphConfig(enabled=True, shape_pairs=False))
+    assert off.declined.startswith("near pairs") and not off.from_shape, off.declined
+    result = spin._spin_corrections(drifted, seq.K, axis, ON)
+    assert result.declined == "" and result.from_shape and result.near_agreement >= ON.min_near_agreement
+    corrected = [SpinView(v.index, v.gray, v.depth_m, v.mask, result.poses.get(v.index, v.ob_in_cam))
+                 for v in drifted]
+    after = _spin_errors(corrected, truth, axis)
+    assert np.median(before) > 9.0
+    assert np.median(after) < 2.2 and after.max() < 5.0, (np.median(after), after.max())
+
+
+def test_shape_strips_see_a_sprays_nozzle_and_give_a_can_no_graph(plain_spray_views, can_views):
+    """A spray's nozzle puts shape strips on most of its keyframes (its far side hides it on a few); a can's
+    top (a surface of revolution, its profile steep at the rim) gives the shape graph nothing to run on."""
+    import gtr.pgo.spin as spin
+    from gtr.pgo.spin_strips import shape_strips, strip_frame
+
+    views, seq = plain_spray_views
+    axis = _true_axis(seq)
+    shapes = shape_strips(views, axis, ON, strip_frame(views, seq.K, axis, ON))
+    assert np.mean([s is not None for s in shapes]) > 0.6
+    views, seq = can_views
+    axis = _true_axis(seq)
+    about, off_axis = spin._spin_table(views, axis[0])
+    declined = spin.SpinGraphResult({}, {}, axis, 0, 0, declined="print declined for the test")
+    result = spin._shape_fallback(views, declined, about, off_axis, axis, strip_frame(views, seq.K, axis, ON), ON)
+    assert result is declined
