@@ -268,8 +268,7 @@ def _shape_fallback(views: list[SpinView], declined: SpinGraphResult, about: np.
     depth off the surface of revolution, a spray's nozzle and hood), under the same gates; ``declined``
     where that declines too or ``shape_pairs`` is off. A plain print gives the correlation nothing but
     shading to read (development spray s1009: 34 % of its near pairs within 3° of the truth, 62 % on every
-    row); the nozzle
-    turns with the object and carries no shading."""
+    row); the nozzle turns with the object and carries no shading."""
     if not config.shape_pairs:
         return declined
     shapes = shape_strips(views, axis, config, frame)
