@@ -33,7 +33,7 @@ OBJECTS = ("box", "can", "bottle", "spray", "drill", "dino")
 def _cases(args) -> list[dict]:
     cases = []
     for kind in args.cases.split(","):
-        seeds = [0] if kind == "bench" else _seeds(args.seeds)
+        seeds = [0] if kind == "bench" else parse_seeds(args.seeds)
         for seed in seeds:
             for noise in args.noise.split(","):
                 for obj in args.objects.split(","):
@@ -44,7 +44,7 @@ def _cases(args) -> list[dict]:
     return cases
 
 
-def _seeds(text: str) -> list[int]:
+def parse_seeds(text: str) -> list[int]:
     """``1000,1001`` or ``1000-1011`` (inclusive) or a mix."""
     seeds = []
     for part in text.split(","):

@@ -34,15 +34,7 @@ from gtr.metrics.pose import evaluate_poses  # noqa: E402
 from gtr.pgo.spin import optimise_spin_over, spin_unmeasured, spin_view  # noqa: E402
 from gtr.synth.generate import SynthSpec, generate_sequence  # noqa: E402
 from workflows.heldout import _reexpress, composed_config, track_sequence  # noqa: E402
-
-
-def _seeds(text: str) -> list[int]:
-    """``1000,1001`` or ``1000-1011`` (inclusive) or a mix."""
-    seeds = []
-    for part in text.split(","):
-        low, _, high = part.partition("-")
-        seeds += list(range(int(low), int(high or low) + 1))
-    return seeds
+from bench_same_poses import parse_seeds  # noqa: E402  (this script's folder is on sys.path)
 
 
 def _tracked(obj: str, noise: str, seed: int, out: Path) -> dict:
@@ -96,7 +88,7 @@ def main() -> None:
     base, new = args.base.split(), args.new.split()
     rows = []
     print("| sequence | tracker R° | base R° | new R° | new graph |\n|---|---|---|---|---|", flush=True)
-    for seed in _seeds(args.seeds):
+    for seed in parse_seeds(args.seeds):
         for noise in args.noise.split(","):
             for obj in args.objects.split(","):
                 track = _tracked(obj, noise, seed, args.out)

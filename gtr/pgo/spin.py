@@ -252,13 +252,10 @@ def _spin_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndarr
         strips, left_out = unwrapped_strips(views, K, axis, off_axis, config, frame, revolved_only=True)
         result = _corrections_from(views, strips, about, off_axis, axis, config)
         result.rows_left_out = left_out
-        if not left_out:
-            return result if not result.declined else _shape_fallback(views, result, about, off_axis, axis, frame,
-                                                                     config)
-    if result is None or result.declined:
+    if result is None or (result.declined and result.rows_left_out):
         strips, _ = unwrapped_strips(views, K, axis, off_axis, config, frame)
         result = _corrections_from(views, strips, about, off_axis, axis, config)
-    return result if not result.declined else _shape_fallback(views, result, about, off_axis, axis, frame, config)
+    return _shape_fallback(views, result, about, off_axis, axis, frame, config) if result.declined else result
 
 
 def _shape_fallback(views: list[SpinView], declined: SpinGraphResult, about: np.ndarray, off_axis: np.ndarray,
@@ -272,8 +269,6 @@ def _shape_fallback(views: list[SpinView], declined: SpinGraphResult, about: np.
     if not config.shape_pairs:
         return declined
     shapes = shape_strips(views, axis, config, frame)
-    if sum(s is not None for s in shapes) < config.min_measured:
-        return declined
     result = _corrections_from(views, shapes, about, off_axis, axis, config, config.shape_max_view_deg)
     if result.declined:
         return declined
@@ -284,7 +279,8 @@ def _shape_fallback(views: list[SpinView], declined: SpinGraphResult, about: np.
 def _corrections_from(views: list[SpinView], strips: list[Strip | None], about: np.ndarray, off_axis: np.ndarray,
                       axis: tuple[np.ndarray, np.ndarray], config: SpinGraphConfig, max_view_deg: float = 180.0
                       ) -> SpinGraphResult:
-    """:func:`_spin_corrections` from the keyframes' strips (``_spin_table``'s ``about`` / ``off_axis``)."""
+    """:func:`_spin_corrections` from the keyframes' strips (``_spin_table``'s ``about`` / ``off_axis``); pairs
+    only between keyframes the tracker turned at most ``max_view_deg`` apart (:func:`_pair_measurements`)."""
     measured = [i for i, s in enumerate(strips) if s is not None]
     if config.static_template and len(measured) >= config.min_background_views:
         remove_static_template(strips, measured, about, config)
@@ -368,6 +364,8 @@ def _pair_measurements(strips: list[Strip | None], measured: list[int], static: 
     for a_pos, i in enumerate(measured):
         fa, ma, qa = spectra[i]
         for j in measured[a_pos + 1:]:
+            if abs(wrap_deg(static[(i, j)])) > max_view_deg:   # seen from too different directions
+                continue
             fb, mb, qb = spectra[j]
             # c(s) = Σ_θ A(θ) B(θ + s), over the height rows.
             corr = np.fft.irfft((np.conj(fa) * fb).sum(0), n=n_t)
@@ -376,8 +374,6 @@ def _pair_measurements(strips: list[Strip | None], measured: list[int], static: 
             energy_b = np.fft.irfft((np.conj(ma) * qb).sum(0), n=n_t)
             ncc = corr / np.sqrt(np.maximum(energy_a * energy_b, 1e-12))
             ncc[overlap < config.min_overlap * min(strips[i].valid.sum(), strips[j].valid.sum())] = -1.0
-            if abs(wrap_deg(static[(i, j)])) > max_view_deg:   # seen from too different directions
-                continue
             if config.static_exclusion_deg > 0:
                 if abs(static[(i, j)]) < 2 * config.static_exclusion_deg and not config.still_pairs:
                     continue

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.ndimage import gaussian_filter1d
 
 from gtr.geometry import invert_pose, project, transform_points
 from gtr.pgo.spin_axis import MANTLE_XTOL, cell_medians, perpendicular_basis, radius_residual, refine_axis
@@ -179,30 +180,23 @@ def shape_strips(views: list[SpinView], axis_obj: tuple[np.ndarray, np.ndarray],
         if occupied.sum() < config.shape_min_bins:
             strips.append(None)
             continue
-        blurred = _blur_angle(occupied.astype(np.float32))
+        blurred = gaussian_filter1d(occupied.astype(np.float32), 1.0, axis=1, mode="wrap", truncate=3.0)
         strips.append(Strip(blurred, np.ones_like(blurred)))
     return strips
 
 
-def _blur_angle(grid: np.ndarray, sigma_bins: float = 1.0) -> np.ndarray:
-    """Circular Gaussian blur along the angle axis (axis 1)."""
-    reach = int(np.ceil(3 * sigma_bins))
-    weights = np.exp(-0.5 * (np.arange(-reach, reach + 1) / sigma_bins) ** 2)
-    weights /= weights.sum()
-    return sum(w * np.roll(grid, shift, axis=1) for shift, w in zip(range(-reach, reach + 1), weights))
-
-
 def _revolved_rows(views: list[SpinView], seen: list[tuple[np.ndarray, np.ndarray]], points: list[np.ndarray],
                    direction: np.ndarray, h_lo: float, n_h: int, config: SpinGraphConfig,
-                   off_m: float = 0.0015, shares: bool = False) -> np.ndarray:
+                   off_m: float = 0.0015) -> np.ndarray:
     """[n_h] bool: the strip rows (``bin_m`` heights from ``h_lo`` along ``direction``, object frame) where the
     object is a surface of revolution. On every (n // ``axis_fit_views``)-th keyframe its masked points
     (``seen``) about its own axis point (``points``) are counted in cells of ``axis_fit_cell_m`` along the
     axis × ``axis_fit_sector_deg`` around it, as :func:`axis_fit` does; a cell whose median radius
-    residual exceeds 1.5 mm is off the profile. A row is kept where at most ``max_row_off_profile`` of its
-    cells' points, over those keyframes, are off. A spray's nozzle and hood turn with the object but are
-    lit and shadowed as no surface of revolution is: with the truth's poses their rows read the pairs
-    1–2° toward "not turning" (noisy development sprays s1002, s1005), the rows below 0.07°."""
+    residual exceeds ``off_m`` (1.5 mm) is off the profile. A row is kept where at most
+    ``max_row_off_profile`` of its cells' points, over those keyframes, are off. A spray's nozzle and hood
+    turn with the object but are lit and shadowed as no surface of revolution is: with the truth's poses
+    their rows read the pairs 1–2° toward "not turning" (noisy development sprays s1002, s1005), the rows
+    below 0.07°."""
     per_cell = max(1, int(round(config.axis_fit_cell_m / config.bin_m)))
     n_cells = -(-n_h // per_cell)
     off = np.zeros(n_cells)
@@ -221,8 +215,6 @@ def _revolved_rows(views: list[SpinView], seen: list[tuple[np.ndarray, np.ndarra
         off += np.bincount(cell_row, weights=count * (np.abs(median) > off_m), minlength=n_cells)
         total += np.bincount(cell_row, weights=count, minlength=n_cells)
     cell_off = off / np.maximum(total, 1)
-    if shares:
-        return cell_off
     return np.repeat(cell_off <= config.max_row_off_profile, per_cell)[:n_h]
 
 
