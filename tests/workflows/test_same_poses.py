@@ -22,9 +22,9 @@ def _bench():
 
 def test_seed_ranges_are_inclusive_and_mix_with_lists():
     bench = _bench()
-    assert bench._seeds("1000-1003") == [1000, 1001, 1002, 1003]
-    assert bench._seeds("7,1000-1001,3") == [7, 1000, 1001, 3]
-    assert bench._seeds("5") == [5]
+    assert bench.parse_seeds("1000-1003") == [1000, 1001, 1002, 1003]
+    assert bench.parse_seeds("7,1000-1001,3") == [7, 1000, 1001, 3]
+    assert bench.parse_seeds("5") == [5]
 
 
 def test_a_revisions_poses_are_cached_per_case_and_read_back(tmp_path, capsys):
