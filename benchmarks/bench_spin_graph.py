@@ -1,7 +1,7 @@
 """Benchmark: the offline spin graph alone, two settings on the same tracks (issue 15).
 
     .venv/bin/python benchmarks/bench_spin_graph.py --seeds 1000-1011 [--objects can,bottle,spray] \
-        [--noise none,real] [--base spin.shape_pairs=false] [--new ""] [--out runs/spin_graph]
+        [--noise none,real] [--base spin.band_pass_pairs=false] [--new ""] [--out runs/spin_graph]
 
 Each randomised sequence (``synth.variety=random``, 120 frames; generated once under OUT/data) is tracked
 once with ``spin=off`` by this tree's tracker and its poses, flags, keyframes and masks are kept under
@@ -66,7 +66,7 @@ def _graph(track: dict, overrides: list[str]) -> tuple[float, str, float]:
     seconds = time.perf_counter() - start
     if found.poses:
         poses = _reexpress(poses, keyframes, found.poses)
-    used = found.declined or ("shape strips" if found.from_shape else "print strips")
+    used = found.declined or f"{found.strips} strips"
     return _rotation_error(poses, seq), used, seconds
 
 
@@ -81,7 +81,7 @@ def main() -> None:
     parser.add_argument("--seeds", default="1000-1011")
     parser.add_argument("--objects", default="can,bottle,spray")
     parser.add_argument("--noise", default="none,real")
-    parser.add_argument("--base", default="spin.shape_pairs=false", help="overrides of the base setting")
+    parser.add_argument("--base", default="spin.band_pass_pairs=false", help="overrides of the base setting")
     parser.add_argument("--new", default="", help="overrides of the new setting (default: the defaults)")
     parser.add_argument("--out", type=Path, default=REPO / "runs" / "spin_graph")
     args = parser.parse_args()

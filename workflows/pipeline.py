@@ -124,7 +124,7 @@ def run_pipeline(cfg: DictConfig, out_dir: Path) -> dict:
         else:
             log.info("spin graph: %d keyframes corrected (largest %.1f°; %d keyframes with a %s strip, %d pairs "
                      "spanning %.0f%% of the turn; %.1f s)", spin["keyframes_moved"], spin["max_correction_deg"],
-                     spin["measured"], "shape" if spin.get("from_shape") else "print", spin["pairs"],
+                     spin["measured"], spin.get("strips", "print"), spin["pairs"],
                      100 * spin["coverage"], spin["seconds"])
     if tracked["resumed_at"] is not None:
         log.info("tracking resumed at frame %d", tracked["resumed_at"])

@@ -82,9 +82,10 @@ def correct_spin_offline(store: RunStore, config: TrackerConfig) -> dict:
     """The spin graph (``spin=on``, :mod:`gtr.pgo.spin`) over the stored keyframes: rewrite every frame
     relative to its corrected keyframe, unmark the reconstruction stages built from the old poses, and mark
     the stage done; returns ``{"keyframes_moved", "max_correction_deg", "measured", "pairs", "coverage",
-    "near_agreement", "declined", "axes_aligned", "from_shape", "seconds"}`` (``declined``: why the spin was not
+    "near_agreement", "declined", "axes_aligned", "strips", "seconds"}`` (``declined``: why the spin was not
     corrected, "" when it was; ``axes_aligned``: keyframes turned onto their own surface's axis, moved even
-    then; ``from_shape``: measured on the shape strips, where the print strips declined)."""
+    then; ``strips``: what the pairs were measured on — "print", "shape" where the print strips declined,
+    "band-passed print" where both did)."""
     start = time.perf_counter()
     results = [store.result(i) for i in range(store.n_frames)]
     keyframes = [i for i in range(store.n_frames) if results[i].keyframe]
@@ -97,7 +98,7 @@ def correct_spin_offline(store: RunStore, config: TrackerConfig) -> dict:
     info = {"keyframes_moved": len(found.poses), "max_correction_deg": round(found.max_correction_deg, 2),
             "measured": found.measured, "pairs": found.pairs, "coverage": round(found.coverage, 2),
             "near_agreement": round(found.near_agreement, 3), "declined": found.declined,
-            "axes_aligned": found.axes_aligned, "from_shape": found.from_shape,
+            "axes_aligned": found.axes_aligned, "strips": found.strips,
             "seconds": round(time.perf_counter() - start, 3)}
     store.mark_stage_done(SPIN_GRAPH_STAGE, info)
     return info

@@ -14,7 +14,8 @@ previous one, a constant-correction prior elsewhere; δ = 0 at the first keyfram
 object frame) gives every keyframe's correction T ← T · S(δ), S the rotation by δ about the axis
 (object frame). Where the print strips decline, the same graph runs on each keyframe's shape strip: its
 depth out of the radius profile (a spray's nozzle and hood), which turns with the object and carries no
-shading. Frames between keyframes keep their pose relative to their keyframe. Degrees, metres;
+shading; where those decline too, on the print strips band-passed in angle (a banded print's one logo
+between a facet ripple and smooth camera-fixed shading). Frames between keyframes keep their pose relative to their keyframe. Degrees, metres;
 poses are object-in-camera 4x4 (OpenCV camera). The axis itself: ``spin_axis``; the strips: ``spin_strips``;
 the solve: ``spin_solve``.
 """
@@ -54,7 +55,7 @@ class SpinGraphResult:
     corrections_deg: dict[int, float]     # keyframe index -> δ (degrees about the axis, object frame)
     poses: dict[int, np.ndarray]          # keyframe index -> corrected pose (only keyframes that moved)
     axis_obj: tuple[np.ndarray, np.ndarray] | None   # (unit direction, point) in the object frame
-    measured: int                         # keyframes with a print strip (a shape strip with ``from_shape``)
+    measured: int                         # keyframes with a strip of the kind ``strips`` names
     pairs: int                            # pair measurements kept
     agreement: float = 0.0                # share of all measured pairs within 3° of the solution
     coverage: float = 0.0                 # share of the pure-spin keyframe intervals inside a kept pair
@@ -63,7 +64,8 @@ class SpinGraphResult:
     axes_aligned: int = 0                 # keyframes turned onto their own surface's axis (in ``poses`` even when
                                           # the spin was declined)
     rows_left_out: int = 0                # strip rows (heights) off the surface of revolution the result did not use
-    from_shape: bool = False              # measured on the shape strips (the print strips declined)
+    strips: str = "print"                 # what the pairs were measured on: "print", "shape" (the print strips
+                                          # declined) or "band-passed print" (both declined)
 
     @property
     def max_correction_deg(self) -> float:
@@ -241,21 +243,41 @@ def _turn_between(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
 
 def _spin_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndarray, np.ndarray],
                       config: SpinGraphConfig) -> SpinGraphResult:
-    """The spin part of :func:`optimise_spin` about ``axis`` (object frame), from the views' poses: on the
-    strip rows where the object is a surface of revolution (``max_row_off_profile``); where that declines
-    and rows were left out, again on every row (what a few off-profile rows read is better than nothing:
-    noisy development spray s1003, 102° tracked, needs its nozzle rows to find pairs at all)."""
+    """The spin part of :func:`optimise_spin` about ``axis`` (object frame), from the views' poses, on the
+    first strips whose graph passes its gates: the print strips (:func:`_print_corrections`), the shape
+    strips (:func:`_shape_fallback`), the print strips band-passed in angle (``band_pass_pairs``); the
+    print's decline where none passes."""
     about, off_axis = _spin_table(views, axis[0])
-    frame = strip_frame(views, K, axis, config)   # shared by both runs
+    frame = strip_frame(views, K, axis, config)   # shared by every kind of strip
+    result = _print_corrections(views, K, axis, about, off_axis, frame, config)
+    if result.declined:
+        result = _shape_fallback(views, result, about, off_axis, axis, frame, config)
+    if result.declined and config.band_pass_pairs:
+        band = _print_corrections(views, K, axis, about, off_axis, frame, config, band_pass=True)
+        if not band.declined:
+            band.strips = "band-passed print"
+            return band
+    return result
+
+
+def _print_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndarray, np.ndarray],
+                       about: np.ndarray, off_axis: np.ndarray, frame: StripFrame | None, config: SpinGraphConfig,
+                       band_pass: bool = False) -> SpinGraphResult:
+    """The graph on the print strips: on the rows where the object is a surface of revolution
+    (``max_row_off_profile``); where that declines and rows were left out, again on every row (what a few
+    off-profile rows read is better than nothing: noisy development spray s1003, 102° tracked, needs its
+    nozzle rows to find pairs at all). ``band_pass``: the strips band-passed in angle
+    (:func:`gtr.pgo.spin_strips.band_passed`)."""
     result = None
     if config.max_row_off_profile < 1:
-        strips, left_out = unwrapped_strips(views, K, axis, off_axis, config, frame, revolved_only=True)
+        strips, left_out = unwrapped_strips(views, K, axis, off_axis, config, frame, revolved_only=True,
+                                            band_pass=band_pass)
         result = _corrections_from(views, strips, about, off_axis, axis, config)
         result.rows_left_out = left_out
     if result is None or (result.declined and result.rows_left_out):
-        strips, _ = unwrapped_strips(views, K, axis, off_axis, config, frame)
+        strips, _ = unwrapped_strips(views, K, axis, off_axis, config, frame, band_pass=band_pass)
         result = _corrections_from(views, strips, about, off_axis, axis, config)
-    return _shape_fallback(views, result, about, off_axis, axis, frame, config) if result.declined else result
+    return result
 
 
 def _shape_fallback(views: list[SpinView], declined: SpinGraphResult, about: np.ndarray, off_axis: np.ndarray,
@@ -272,7 +294,7 @@ def _shape_fallback(views: list[SpinView], declined: SpinGraphResult, about: np.
     result = _corrections_from(views, shapes, about, off_axis, axis, config, config.shape_max_view_deg)
     if result.declined:
         return declined
-    result.from_shape = True
+    result.strips = "shape"
     return result
 
 

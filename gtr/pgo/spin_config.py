@@ -58,6 +58,8 @@ class SpinGraphConfig:
     shape_max_width_deg: float = 90.0  # or more than this, is a band round the axis (a can's rim): left empty
     shape_max_view_deg: float = 45.0  # shape pairs only between keyframes the tracker turned at most this apart
                                       # (mod 360°): a protrusion seen from two sides shows two parts of it
+    band_pass_pairs: bool = True      # where print and shape decline: the print strips again, band-passed in
+    band_pass_deg: tuple[float, float] = (1.5, 8.0)   # angle (Gaussian sigmas: this fine minus this coarse)
     min_coverage: float = 0.5         # pairs kept (near, or far ones within their gate) span at least this share of
                                       # the pure-spin keyframe intervals
     min_near_agreement: float = 0.96  # ... and this share of them lie within 3° of the solution (self-consistent print)
@@ -83,6 +85,10 @@ class SpinGraphConfig:
             raise ValueError(f"spin.rate_of must be turn or correction, got {self.rate_of!r}")
         object.__setattr__(self, "kernel_deg", tuple(float(k) for k in self.kernel_deg))
         object.__setattr__(self, "axis_prefixes", tuple(float(k) for k in self.axis_prefixes))
+        object.__setattr__(self, "band_pass_deg", tuple(float(k) for k in self.band_pass_deg))
+        if len(self.band_pass_deg) != 2 or not 0 < self.band_pass_deg[0] < self.band_pass_deg[1]:
+            raise ValueError(f"spin.band_pass_deg must be [fine, coarse] with 0 < fine < coarse, "
+                             f"got {list(self.band_pass_deg)}")
 
 
 @dataclass

@@ -61,11 +61,11 @@ def strip_frame(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray
 
 def unwrapped_strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
                      off_axis: np.ndarray, config: SpinGraphConfig, frame: StripFrame | None,
-                     revolved_only: bool = False) -> tuple[list[Strip | None], int]:
+                     revolved_only: bool = False, band_pass: bool = False) -> tuple[list[Strip | None], int]:
     """Every keyframe's unwrapped print strip (None where it has none) in ``frame`` (:func:`strip_frame`)
     and how many height rows were left out as off the surface of revolution (``revolved_only``:
     :func:`_revolved_rows`; each keyframe's axis offset is then re-fitted on those rows alone, as a nozzle
-    pulls it by millimetres)."""
+    pulls it by millimetres). ``band_pass``: each strip row band-passed in angle (:func:`band_passed`)."""
     if frame is None:
         return [None] * len(views), 0
     direction = axis_obj[0]
@@ -110,10 +110,29 @@ def unwrapped_strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.nd
             filled = _roll_all(_roll_any(valid, 3), 3)          # the window without its sampling holes
             valid &= _roll_all(filled, reach)
         mean = np.where(valid, total / np.maximum(count, 1), 0.0)
+        if band_pass:
+            mean = band_passed(mean, valid, config.band_pass_deg, config.bin_deg)
         row_mean = mean.sum(1, keepdims=True) / np.maximum(valid.sum(1, keepdims=True), 1)
         values = np.where(valid, mean - row_mean, 0.0)  # a band running round the axis says nothing
         strips.append(Strip(values.astype(np.float32), valid.astype(np.float32)))
     return strips, int(np.count_nonzero(~revolved))
+
+
+def band_passed(values: np.ndarray, valid: np.ndarray, sigmas_deg: tuple[float, float], bin_deg: float
+                ) -> np.ndarray:
+    """``values`` [n_h, n_theta] blurred in angle by a Gaussian of ``sigmas_deg[0]`` minus their blur by
+    ``sigmas_deg[1]``, both as normalised convolutions over ``valid`` (the view's window): what lies between
+    the two scales. On a banded print with one logo (development bottle s1008) the strips are otherwise
+    ruled by two things that carry no spin: a ripple at the mesh's 2.8° facet period, whose neighbouring
+    correlation peaks defeat the margin test, and a smooth camera-fixed shading residual, whose broad
+    correlation hump pulled the pairs across the stretch without the logo to a third of their true shift."""
+    def blur(a: np.ndarray, sigma_deg: float) -> np.ndarray:
+        return gaussian_filter1d(a, sigma_deg / bin_deg, axis=1, mode="wrap", truncate=3.0)
+
+    weight = valid.astype(np.float64)
+    masked = np.where(valid, values, 0.0)
+    fine, coarse = (blur(masked, s) / np.maximum(blur(weight, s), 1e-6) for s in sigmas_deg)
+    return np.where(valid, fine - coarse, 0.0)
 
 
 def shape_strips(views: list[SpinView], axis_obj: tuple[np.ndarray, np.ndarray], config: SpinGraphConfig,

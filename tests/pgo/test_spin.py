@@ -400,10 +400,11 @@ def test_a_plain_sprays_turn_is_measured_on_its_nozzle_where_the_print_declines(
     drifted = [SpinView(v.index, v.gray, v.depth_m, v.mask, v.ob_in_cam @ spin_about(axis, 0.4 * v.index))
                for v in views]
     before = _spin_errors(drifted, truth, axis)
-    off = spin._spin_corrections(drifted, seq.K, axis, SpinGraphConfig(enabled=True, shape_pairs=False))
-    assert off.declined.startswith("near pairs") and not off.from_shape, off.declined
+    off = spin._spin_corrections(drifted, seq.K, axis, SpinGraphConfig(enabled=True, shape_pairs=False,
+                                                                   band_pass_pairs=False))
+    assert off.declined.startswith("near pairs") and off.strips == "print", off.declined
     result = spin._spin_corrections(drifted, seq.K, axis, ON)
-    assert result.declined == "" and result.from_shape and result.near_agreement >= ON.min_near_agreement
+    assert result.declined == "" and result.strips == "shape" and result.near_agreement >= ON.min_near_agreement
     corrected = [SpinView(v.index, v.gray, v.depth_m, v.mask, result.poses.get(v.index, v.ob_in_cam))
                  for v in drifted]
     after = _spin_errors(corrected, truth, axis)
@@ -427,3 +428,53 @@ def test_shape_strips_see_a_sprays_nozzle_and_give_a_can_no_graph(plain_spray_vi
     declined = spin.SpinGraphResult({}, {}, axis, 0, 0, declined="print declined for the test")
     result = spin._shape_fallback(views, declined, about, off_axis, axis, strip_frame(views, seq.K, axis, ON), ON)
     assert result is declined
+
+
+@pytest.fixture(scope="module")
+def banded_bottle_views(tmp_path_factory):
+    # A randomised bottle (dev seed) with the banded print: horizontal bands, one small logo.
+    spec = SynthSpec(object="bottle", frames=48, seed=1003, variety="random",
+                     trajectory=TurntableTrajectory(turn_fraction=1.0))
+    return _views(tmp_path_factory, "banded_bottle", spec)
+
+
+def test_a_banded_bottles_turn_is_measured_on_its_band_passed_print(banded_bottle_views):
+    """Bands and one logo, no nozzle: the print strips' near pairs read the facet ripple and the camera-fixed
+    shading (40 % consistent under a 0.4°/frame under-turn), the shape strips have nothing to read; the print
+    strips band-passed in angle (1.5° − 8°) measure the logo. 9.4° / 18.8° → 0.87° / 1.40° (median / worst);
+    read as standing still (7.5° per frame, 90° / 180°) → 0.33° / 0.66°. ``band_pass_pairs`` off leaves both."""
+    import gtr.pgo.spin as spin
+
+    views, seq = banded_bottle_views
+    truth = [v.ob_in_cam.copy() for v in views]
+    axis = _true_axis(seq)
+    for rate_deg, bound in ((0.4, (1.3, 2.2)), (-7.5, (0.8, 1.5))):
+        drifted = [SpinView(v.index, v.gray, v.depth_m, v.mask, v.ob_in_cam @ spin_about(axis, rate_deg * v.index))
+                   for v in views]
+        off = spin._spin_corrections(drifted, seq.K, axis, SpinGraphConfig(enabled=True, band_pass_pairs=False))
+        assert off.declined and not off.poses, (rate_deg, off.declined)
+        result = spin._spin_corrections(drifted, seq.K, axis, ON)
+        assert result.declined == "" and result.strips == "band-passed print", (rate_deg, result.declined)
+        corrected = [SpinView(v.index, v.gray, v.depth_m, v.mask, result.poses.get(v.index, v.ob_in_cam))
+                     for v in drifted]
+        after = _spin_errors(corrected, truth, axis)
+        assert np.median(after) < bound[0] and after.max() < bound[1], (rate_deg, np.median(after), after.max())
+
+
+def test_band_passed_keeps_a_logos_edges_and_drops_a_facet_ripple_and_smooth_shading():
+    """One strip row over a 120° window: a 2.8° ripple (a 128-segment mesh's facets), a shading ramp across
+    the window and a 20° logo. What is left is the logo's edges; the ripple and the ramp are gone."""
+    from gtr.pgo.spin_strips import band_passed
+
+    theta = np.arange(360.0)
+    valid = (theta >= 100) & (theta < 220)
+    ripple = 0.05 * np.sin(2 * np.pi * theta / 2.8125)
+    ramp = 0.004 * (theta - 160.0)
+    logo = np.where((theta >= 150) & (theta < 170), -0.2, 0.0)
+    ripple_ramp = band_passed((ripple + ramp)[None], valid[None], (1.5, 8.0), 1.0)[0]
+    assert np.abs(ripple_ramp[valid]).max() < 0.035           # at the window's edges 12 % of the ramp's 0.24 is left
+    assert np.abs(ripple_ramp[(theta >= 120) & (theta < 200)]).max() < 0.004
+    kept = band_passed((ripple + ramp + logo)[None], valid[None], (1.5, 8.0), 1.0)[0]
+    edge = np.gradient(kept)
+    assert abs(int(np.argmin(edge)) - 150) <= 1 and abs(int(np.argmax(edge)) - 170) <= 1
+    assert np.all(kept[~valid] == 0.0)
