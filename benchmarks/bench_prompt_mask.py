@@ -46,7 +46,7 @@ def prompts_for(truth: np.ndarray, margin: int) -> tuple[MaskPrompt, MaskPrompt]
 
 
 def mask_table(seeds: list[int], margin: int, work: Path) -> None:
-    print(f"\n| setting | class | n | box IoU median / worst | point IoU median / worst |\n|---|---|---|---|---|")
+    print("\n| setting | class | n | box IoU median / worst | point IoU median / worst |\n|---|---|---|---|---|")
     for label, (variety, noise) in SETTINGS.items():
         for name in CLASSES:
             box_iou, point_iou = [], []

@@ -24,8 +24,8 @@ def main() -> None:
     parser.add_argument("--objects", default=",".join(PROCEDURAL_OBJECTS))
     parser.add_argument("--noise", default="none,real")
     args = parser.parse_args()
-    print(f"| object | noise | frames | median s | frames/s |")
-    print(f"|---|---|---|---|---|")
+    print("| object | noise | frames | median s | frames/s |")
+    print("|---|---|---|---|---|")
     worst = 0.0
     for noise in args.noise.split(","):
         for name in args.objects.split(","):
