@@ -15,9 +15,9 @@ object frame) gives every keyframe's correction T ← T · S(δ), S the rotation
 (object frame). Where the print strips decline, the same graph runs on each keyframe's shape strip: its
 depth out of the radius profile (a spray's nozzle and hood), which turns with the object and carries no
 shading; where those decline too, on the print strips band-passed in angle (a banded print's one logo
-between a facet ripple and smooth camera-fixed shading). Frames between keyframes keep their pose relative to their keyframe. Degrees, metres;
-poses are object-in-camera 4x4 (OpenCV camera). The axis itself: ``spin_axis``; the strips: ``spin_strips``;
-the solve: ``spin_solve``.
+between a facet ripple and smooth camera-fixed shading). Frames between keyframes keep their pose relative
+to their keyframe. Degrees, metres; poses are object-in-camera 4x4 (OpenCV camera). The axis itself:
+``spin_axis``; the strips: ``spin_strips``; the solve: ``spin_solve``.
 """
 
 from __future__ import annotations
