@@ -26,12 +26,16 @@ def _views(tmp_path_factory, name: str, spec: SynthSpec):
     return views, seq
 
 
+def _turntable_views(tmp_path_factory, name: str, obj: str, seed: int, noise: str = "none"):
+    """:func:`_views` of a randomised object (dev seed) turning 7.5° per frame for 48 frames, no tilt."""
+    spec = SynthSpec(object=obj, frames=48, seed=seed, variety="random", noise=noise,
+                     trajectory=TurntableTrajectory(turn_fraction=1.0))
+    return _views(tmp_path_factory, name, spec)
+
+
 @pytest.fixture(scope="module")
 def can_views(tmp_path_factory):
-    # A randomised can (dev seed) turning 7.5° per frame, no tilt.
-    spec = SynthSpec(object="can", frames=48, seed=1009, variety="random",
-                     trajectory=TurntableTrajectory(turn_fraction=1.0))
-    return _views(tmp_path_factory, "can", spec)
+    return _turntable_views(tmp_path_factory, "can", "can", 1009)
 
 
 def _spin_errors(views: list[SpinView], truth: list[np.ndarray], axis_obj) -> np.ndarray:
@@ -43,20 +47,29 @@ def _spin_errors(views: list[SpinView], truth: list[np.ndarray], axis_obj) -> np
     return np.abs(np.asarray(out))
 
 
+def _turned(views: list[SpinView], axis_obj, rate_deg: float) -> list[SpinView]:
+    """``views`` with keyframe k's pose turned by ``rate_deg`` × its frame index about the axis (a drifting spin)."""
+    return [SpinView(v.index, v.gray, v.depth_m, v.mask, v.ob_in_cam @ spin_about(axis_obj, rate_deg * v.index))
+            for v in views]
+
+
+def _corrected(views: list[SpinView], result) -> list[SpinView]:
+    """``views`` with the spin graph's corrected poses where it moved them."""
+    return [SpinView(v.index, v.gray, v.depth_m, v.mask, result.poses.get(v.index, v.ob_in_cam)) for v in views]
+
+
 def test_a_spin_that_coasted_at_the_wrong_rate_is_corrected(can_views):
     views, seq = can_views
     truth = [v.ob_in_cam.copy() for v in views]
     axis = symmetry_axis(views, seq.K, ON)
     assert axis is not None
     # The tracker under-turned by 0.4° per frame (the coasting of a wrong first rate): 18.8° at the end.
-    drifted = [SpinView(v.index, v.gray, v.depth_m, v.mask, v.ob_in_cam @ spin_about(axis, 0.4 * v.index))
-               for v in views]
+    drifted = _turned(views, axis, 0.4)
     before = _spin_errors(drifted, truth, axis)
     assert before.max() > 18.0
     result = optimise_spin(drifted, seq.K, ON)
     assert result.pairs > 50
-    corrected = [SpinView(v.index, v.gray, v.depth_m, v.mask, result.poses.get(v.index, v.ob_in_cam))
-                 for v in drifted]
+    corrected = _corrected(drifted, result)
     after = _spin_errors(corrected, truth, axis)
     # Measured: median 1.9°, worst 2.6° (from 9.4° and 18.8°) in session 11; 3.10° / 4.51° on this session's
     # machine (session 13: the code of session 12 gives the same there, so the platform, not the code,
@@ -86,8 +99,7 @@ def test_the_poses_translation_errors_do_not_misalign_the_static_shading(can_vie
         drifted.append(SpinView(v.index, v.gray, v.depth_m, v.mask, pose))
     result = optimise_spin(drifted, seq.K, ON)
     assert result.declined == "", result.declined
-    corrected = [SpinView(v.index, v.gray, v.depth_m, v.mask, result.poses.get(v.index, v.ob_in_cam))
-                 for v in drifted]
+    corrected = _corrected(drifted, result)
     after = _spin_errors(corrected, truth, axis)
     assert np.median(after) < 2.5 and after.max() < 4.0, (np.median(after), after.max())
 
@@ -156,13 +168,12 @@ def test_a_turn_the_tracker_read_as_still_is_measured_and_a_still_can_is_left_al
     views, seq = can_views
     truth = [v.ob_in_cam.copy() for v in views]
     axis = _true_axis(seq)
-    still = [SpinView(v.index, v.gray, v.depth_m, v.mask, v.ob_in_cam @ spin_about(axis, -7.5 * v.index))
-             for v in views]
+    still = _turned(views, axis, -7.5)
     assert _spin_errors(still, truth, axis)[10] > 70
 
     def corrected(config):
         result = spin._spin_corrections(still, seq.K, axis, config)
-        moved = [SpinView(v.index, v.gray, v.depth_m, v.mask, result.poses.get(v.index, v.ob_in_cam)) for v in still]
+        moved = _corrected(still, result)
         return _spin_errors(moved, truth, axis), result
 
     errors, result = corrected(ON)
@@ -279,10 +290,8 @@ def test_a_lost_keyframe_counts_as_one_whose_spin_no_point_measured():
 
 @pytest.fixture(scope="module")
 def spray_views(tmp_path_factory):
-    # A randomised spray (dev seed), noisy, turning 7.5° per frame, no tilt: body, shoulder, nozzle, hood.
-    spec = SynthSpec(object="spray", frames=48, seed=1005, variety="random", noise="real",
-                     trajectory=TurntableTrajectory(turn_fraction=1.0))
-    return _views(tmp_path_factory, "spray", spec)
+    # A noisy spray: body, shoulder, nozzle, hood.
+    return _turntable_views(tmp_path_factory, "spray", "spray", 1005, noise="real")
 
 
 def _true_axis(seq) -> tuple[np.ndarray, np.ndarray]:
@@ -348,13 +357,11 @@ def test_the_revolved_rows_correct_a_sprays_drift_and_fall_back_to_every_row(spr
     views, seq = spray_views
     truth = [v.ob_in_cam.copy() for v in views]
     axis = _true_axis(seq)   # (the nozzle turned full circle constrains the spin: no blind axis to find)
-    drifted = [SpinView(v.index, v.gray, v.depth_m, v.mask, v.ob_in_cam @ spin_about(axis, 0.4 * v.index))
-               for v in views]
+    drifted = _turned(views, axis, 0.4)
     errors = {}
     for share in (ON.max_row_off_profile, 1.0):
         result = spin._spin_corrections(drifted, seq.K, axis, SpinGraphConfig(enabled=True, max_row_off_profile=share))
-        corrected = [SpinView(v.index, v.gray, v.depth_m, v.mask, result.poses.get(v.index, v.ob_in_cam))
-                     for v in drifted]
+        corrected = _corrected(drifted, result)
         errors[share] = (_spin_errors(corrected, truth, axis), result)
     revolved, every_row = errors[ON.max_row_off_profile], errors[1.0]
     assert revolved[1].declined == "" and revolved[1].rows_left_out > 0
@@ -380,10 +387,8 @@ def test_the_revolved_rows_correct_a_sprays_drift_and_fall_back_to_every_row(spr
 
 @pytest.fixture(scope="module")
 def plain_spray_views(tmp_path_factory):
-    # A randomised spray (dev seed) with a nearly plain print, turning 7.5° per frame, no tilt.
-    spec = SynthSpec(object="spray", frames=48, seed=1009, variety="random",
-                     trajectory=TurntableTrajectory(turn_fraction=1.0))
-    return _views(tmp_path_factory, "plain_spray", spec)
+    # A spray with a nearly plain print.
+    return _turntable_views(tmp_path_factory, "plain_spray", "spray", 1009)
 
 
 def test_a_plain_sprays_turn_is_measured_on_its_nozzle_where_the_print_declines(plain_spray_views):
@@ -397,16 +402,14 @@ def test_a_plain_sprays_turn_is_measured_on_its_nozzle_where_the_print_declines(
     views, seq = plain_spray_views
     truth = [v.ob_in_cam.copy() for v in views]
     axis = _true_axis(seq)
-    drifted = [SpinView(v.index, v.gray, v.depth_m, v.mask, v.ob_in_cam @ spin_about(axis, 0.4 * v.index))
-               for v in views]
+    drifted = _turned(views, axis, 0.4)
     before = _spin_errors(drifted, truth, axis)
     off = spin._spin_corrections(drifted, seq.K, axis, SpinGraphConfig(enabled=True, shape_pairs=False,
                                                                    band_pass_pairs=False))
     assert off.declined.startswith("near pairs") and off.strips == "print", off.declined
     result = spin._spin_corrections(drifted, seq.K, axis, ON)
     assert result.declined == "" and result.strips == "shape" and result.near_agreement >= ON.min_near_agreement
-    corrected = [SpinView(v.index, v.gray, v.depth_m, v.mask, result.poses.get(v.index, v.ob_in_cam))
-                 for v in drifted]
+    corrected = _corrected(drifted, result)
     after = _spin_errors(corrected, truth, axis)
     assert np.median(before) > 9.0
     assert np.median(after) < 2.2 and after.max() < 5.0, (np.median(after), after.max())
@@ -432,10 +435,8 @@ def test_shape_strips_see_a_sprays_nozzle_and_give_a_can_no_graph(plain_spray_vi
 
 @pytest.fixture(scope="module")
 def banded_bottle_views(tmp_path_factory):
-    # A randomised bottle (dev seed) with the banded print: horizontal bands, one small logo.
-    spec = SynthSpec(object="bottle", frames=48, seed=1003, variety="random",
-                     trajectory=TurntableTrajectory(turn_fraction=1.0))
-    return _views(tmp_path_factory, "banded_bottle", spec)
+    # A bottle with the banded print: horizontal bands, one small logo.
+    return _turntable_views(tmp_path_factory, "banded_bottle", "bottle", 1003)
 
 
 def test_a_banded_bottles_turn_is_measured_on_its_band_passed_print(banded_bottle_views):
@@ -449,14 +450,12 @@ def test_a_banded_bottles_turn_is_measured_on_its_band_passed_print(banded_bottl
     truth = [v.ob_in_cam.copy() for v in views]
     axis = _true_axis(seq)
     for rate_deg, bound in ((0.4, (1.3, 2.2)), (-7.5, (0.8, 1.5))):
-        drifted = [SpinView(v.index, v.gray, v.depth_m, v.mask, v.ob_in_cam @ spin_about(axis, rate_deg * v.index))
-                   for v in views]
+        drifted = _turned(views, axis, rate_deg)
         off = spin._spin_corrections(drifted, seq.K, axis, SpinGraphConfig(enabled=True, band_pass_pairs=False))
         assert off.declined and not off.poses, (rate_deg, off.declined)
         result = spin._spin_corrections(drifted, seq.K, axis, ON)
         assert result.declined == "" and result.strips == "band-passed print", (rate_deg, result.declined)
-        corrected = [SpinView(v.index, v.gray, v.depth_m, v.mask, result.poses.get(v.index, v.ob_in_cam))
-                     for v in drifted]
+        corrected = _corrected(drifted, result)
         after = _spin_errors(corrected, truth, axis)
         assert np.median(after) < bound[0] and after.max() < bound[1], (rate_deg, np.median(after), after.max())
 
