@@ -1,7 +1,8 @@
 """Benchmark: the offline spin graph alone, two settings on the same tracks (issue 15).
 
     .venv/bin/python benchmarks/bench_spin_graph.py --seeds 1000-1011 [--objects can,bottle,spray] \
-        [--noise none,real] [--base spin.band_pass_pairs=false] [--new ""] [--out runs/spin_graph]
+        [--noise none,real] [--family stripes,...] [--base spin.band_pass_pairs=false] [--new ""] \
+        [--out runs/spin_graph]
 
 Each randomised sequence (``synth.variety=random``, 120 frames; generated once under OUT/data) is tracked
 once with ``spin=off`` by this tree's tracker and its poses, flags, keyframes and masks are kept under
@@ -11,7 +12,9 @@ defaults plus ``--new`` overrides, in this process. Prints per sequence the trac
 error, each setting's (first frame aligned) and the setting-``new`` graph's decline reason or which
 strips it used, then per class and noise level median / p90 / worst and how many sequences moved by
 more than 0.5° either way. Seeds 1000–1011 are the development split, 2000–2011 the held-out one
-(``workflows.heldout``): tune on the first only.
+(``workflows.heldout``): tune on the first only. ``--family`` keeps the sequences whose drawn print is of
+those families (``gtr.synth.variants.random_print_family``), e.g. the banded development cans
+``--objects can --family stripes --seeds 1000-1049``.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ from gtr.metrics.evaluation import load_gt_mesh, model_points  # noqa: E402
 from gtr.metrics.pose import evaluate_poses  # noqa: E402
 from gtr.pgo.spin import optimise_spin_over, spin_unmeasured, spin_view  # noqa: E402
 from gtr.synth.generate import SynthSpec, generate_sequence  # noqa: E402
+from gtr.synth.variants import random_print_family  # noqa: E402
 from workflows.heldout import _reexpress, composed_config, track_sequence  # noqa: E402
 from bench_same_poses import parse_seeds  # noqa: E402  (this script's folder is on sys.path)
 
@@ -81,22 +85,28 @@ def main() -> None:
     parser.add_argument("--seeds", default="1000-1011")
     parser.add_argument("--objects", default="can,bottle,spray")
     parser.add_argument("--noise", default="none,real")
+    parser.add_argument("--family", default="", help="only prints of these families (comma list; default: all)")
     parser.add_argument("--base", default="spin.band_pass_pairs=false", help="overrides of the base setting")
     parser.add_argument("--new", default="", help="overrides of the new setting (default: the defaults)")
     parser.add_argument("--out", type=Path, default=REPO / "runs" / "spin_graph")
     args = parser.parse_args()
     base, new = args.base.split(), args.new.split()
     rows = []
-    print("| sequence | tracker R° | base R° | new R° | new graph |\n|---|---|---|---|---|", flush=True)
+    families = set(args.family.split(",")) - {""}
+    print("| sequence | print | tracker R° | base R° | new R° | new graph |\n|---|---|---|---|---|---|", flush=True)
     for seed in parse_seeds(args.seeds):
         for noise in args.noise.split(","):
             for obj in args.objects.split(","):
+                family = random_print_family(obj, seed)
+                if families and family not in families:
+                    continue
                 track = _tracked(obj, noise, seed, args.out)
                 tracker = _rotation_error(list(track["poses"]), open_sequence(track["data"], check_images=False))
                 r_base, _, _ = _graph(track, base)
                 r_new, used, _ = _graph(track, new)
                 rows.append((obj, noise, r_base, r_new))
-                print(f"| {obj}_{noise}_s{seed} | {tracker:.2f} | {r_base:.2f} | {r_new:.2f} | {used} |", flush=True)
+                print(f"| {obj}_{noise}_s{seed} | {family} | {tracker:.2f} | {r_base:.2f} | {r_new:.2f} | {used} |",
+                      flush=True)
     groups = defaultdict(list)
     for obj, noise, r_base, r_new in rows:
         groups[(obj, noise)].append((r_base, r_new))

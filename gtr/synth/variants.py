@@ -228,6 +228,18 @@ _RANDOM_BUILDERS = {"box": random_box, "can": random_can, "bottle": random_bottl
                     "drill": random_drill, "dino": random_dino}
 
 
+def _object_stream(name: str, seed: int) -> np.random.Generator:
+    """The random stream every draw of :func:`make_random_object` for ``name`` and ``seed`` comes from."""
+    return np.random.default_rng([seed, 7919, zlib.crc32(name.encode())])
+
+
+def random_print_family(name: str, seed: int) -> str:
+    """The print family (``gtr.synth.prints.PRINT_FAMILIES``) that :func:`make_random_object` draws for
+    ``name`` and ``seed``, without drawing the print or building the mesh (its first draw): for picking
+    seeds of one family, e.g. banded ("stripes") cans for development."""
+    return _family(name[4:] if name.startswith("ycb:") else name, _object_stream(name, seed))
+
+
 def make_random_object(name: str, seed: int, ycb_dir: str | Path | None = None, footprint_m: float | None = None,
                        facing_u: float = 0.5) -> ob.SynthObject:
     """A randomised object of class ``name`` (or ``ycb:NAME`` with a random print), drawn from ``seed``;
@@ -238,7 +250,7 @@ def make_random_object(name: str, seed: int, ycb_dir: str | Path | None = None, 
     appears is unobservable, and the offset it leaves cannot be recovered by any tracker.
 
     The draw is independent of the classic objects' (``make_object``) random stream."""
-    rng = np.random.default_rng([seed, 7919, zlib.crc32(name.encode())])
+    rng = _object_stream(name, seed)
     key = name[4:] if name.startswith("ycb:") else name
     family = _family(key, rng)
     _, texture = draw_print(TEXTURE_SIZE, rng, family)

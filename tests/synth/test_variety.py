@@ -17,7 +17,7 @@ from gtr.synth.objects import PROCEDURAL_OBJECTS
 from gtr.synth.prints import PRINT_FAMILIES, draw_print
 from gtr.synth.render import Lighting, RaycastRenderer, default_intrinsics
 from gtr.synth.scene import support_table
-from gtr.synth.variants import make_random_object
+from gtr.synth.variants import make_random_object, random_print_family
 
 
 def _small(name: str, seed: int, tmp_path, **kw):
@@ -46,6 +46,17 @@ def test_draws_differ_per_seed_and_repeat_per_seed():
     assert len(families) >= 4
     # Axis-symmetric objects never get a plain print (their spin would be unobservable).
     assert all(make_random_object("can", s).print_family != "plain" for s in range(20))
+
+
+def test_the_print_family_is_known_from_the_seed_without_building_the_object():
+    """``random_print_family`` is the family ``make_random_object`` draws; the banded development cans
+    and bottles the spin graph is worked on (session 33) come from it."""
+    for name in ("can", "bottle", "spray", "box"):
+        for seed in (1000, 1003, 1025, 2002):
+            assert random_print_family(name, seed) == make_random_object(name, seed).print_family, (name, seed)
+    assert [s for s in range(1000, 1045) if random_print_family("can", s) == "stripes"] == [
+        1023, 1025, 1030, 1036, 1040, 1044]
+    assert random_print_family("bottle", 1003) == random_print_family("bottle", 1008) == "stripes"
 
 
 @pytest.mark.parametrize("family", PRINT_FAMILIES)
