@@ -233,11 +233,16 @@ def _object_stream(name: str, seed: int) -> np.random.Generator:
     return np.random.default_rng([seed, 7919, zlib.crc32(name.encode())])
 
 
+def _class_key(name: str) -> str:
+    """The class whose print families ``name`` draws from: ``ycb:NAME`` -> ``NAME``."""
+    return name[4:] if name.startswith("ycb:") else name
+
+
 def random_print_family(name: str, seed: int) -> str:
     """The print family (``gtr.synth.prints.PRINT_FAMILIES``) that :func:`make_random_object` draws for
     ``name`` and ``seed``, without drawing the print or building the mesh (its first draw): for picking
     seeds of one family, e.g. banded ("stripes") cans for development."""
-    return _family(name[4:] if name.startswith("ycb:") else name, _object_stream(name, seed))
+    return _family(_class_key(name), _object_stream(name, seed))
 
 
 def make_random_object(name: str, seed: int, ycb_dir: str | Path | None = None, footprint_m: float | None = None,
@@ -251,7 +256,7 @@ def make_random_object(name: str, seed: int, ycb_dir: str | Path | None = None, 
 
     The draw is independent of the classic objects' (``make_object``) random stream."""
     rng = _object_stream(name, seed)
-    key = name[4:] if name.startswith("ycb:") else name
+    key = _class_key(name)
     family = _family(key, rng)
     _, texture = draw_print(TEXTURE_SIZE, rng, family)
     specular, shininess = _material(rng)
