@@ -52,13 +52,29 @@ def schema_of(source: type, keys: typing.Iterable[str], name: str) -> type:
     for f in dataclasses.fields(source):
         if f.name not in wanted:
             continue
-        default = (dataclasses.field(default_factory=f.default_factory)
-                   if f.default_factory is not dataclasses.MISSING else dataclasses.field(default=f.default))
-        fields.append((f.name, hints[f.name], default))
+        kind = hints[f.name]
+        if dataclasses.is_dataclass(kind):   # a nested group (``tracker.propagation``): mutable at every depth
+            value = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+            kind = schema_of(kind, [g.name for g in dataclasses.fields(kind)], f"{kind.__name__}Schema")
+            default = dataclasses.field(default_factory=lambda kind=kind, value=value: _as_schema(value, kind))
+        elif f.default_factory is not dataclasses.MISSING:
+            default = dataclasses.field(default_factory=f.default_factory)
+        else:
+            default = dataclasses.field(default=f.default)
+        fields.append((f.name, kind, default))
     missing = wanted - {f[0] for f in fields}
     if missing:
         raise ValueError(f"{source.__name__} has no field {sorted(missing)}")
     return dataclasses.make_dataclass(name, fields)
+
+
+def _as_schema(value: object, schema: type) -> object:
+    """The dataclass instance ``value`` as an instance of its mutable ``schema`` (:func:`schema_of`), nested
+    groups too: a field's own default instance (``PoseRefineConfig(levels=(1,))``), not its class's."""
+    hints = typing.get_type_hints(schema)
+    return schema(**{f.name: _as_schema(getattr(value, f.name), hints[f.name])
+                     if dataclasses.is_dataclass(hints[f.name]) else getattr(value, f.name)
+                     for f in dataclasses.fields(schema)})
 
 
 TrackerSchema = schema_of(TrackerConfig, TRACKER_KEYS, "TrackerSchema")

@@ -89,6 +89,23 @@ def test_a_key_no_schema_has_or_a_wrong_type_fails_to_compose(override, complain
     assert complaint in str(failure.value) + str(failure.value.__cause__)
 
 
+def test_the_groups_compose_to_the_dataclass_defaults_and_nested_keys_can_be_set():
+    """A nested group's keys (``tracker.propagation.*``, a frozen dataclass; ``refine.splat.pose.*``) can be
+    set from the command line (a frozen schema made them read-only: session 34), and the composed defaults
+    are the dataclasses' own, a nested field's own default instance included (``pose.levels`` (1,))."""
+    from gtr.tracking.config import TrackerConfig
+
+    def composed(overrides):
+        cfg = _compose(overrides)
+        return tracker_config(*(OmegaConf.to_container(cfg[k], resolve=True) for k in ("tracker", "refine", "pgo",
+                                                                                         "spin")))
+
+    assert composed([]) == TrackerConfig()
+    config = composed(["tracker.propagation.support_gap_m=0.25", "refine.splat.pose.lr_decay=0.5"])
+    assert config.propagation.support_gap_m == 0.25 and config.splat.pose.lr_decay == 0.5
+    assert config.propagation.grow_px == TrackerConfig().propagation.grow_px
+
+
 def test_every_tracker_field_is_in_exactly_one_group():
     import dataclasses
 
