@@ -31,7 +31,8 @@ class PropagationConfig:
     plane_tol_m: float = 0.005          # support plane: pixels within this of it are not object
     plane_min_share: float = 0.2        # ... the plane holds this share of a ring around the first mask
     plane_ring_px: int = 30             # ... ring width outside the band
-    support_gap_m: float = 0.03         # ... and the object lies on one side of it, at most this far
+    support_gap_m: float = 0.1          # ... and the object lies on one side of it, at most this far (0.03 until
+                                        # session 34: a box 42 mm above its table got no plane, dev s1006)
     edge_step_m: float = 0.01           # the occluder region does not grow across depth steps above this
     keep_component_share: float = 0.05  # object components this share of the largest (a finger splits it)
 
@@ -82,8 +83,11 @@ def find_support_plane(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray,
     """(n, d) of the plane n·x + d = 0 (camera frame, metres) the object stands on, from a frame and its
     object mask: of the (up to three) dominant planes in a ring around the mask, each holding at least
     ``plane_min_share`` of it, the nearest one that every object point lies on one side of, within
-    ``support_gap_m``; None when there is none (a hand-held object). The camera is static, so one
-    frame's plane holds for the sequence."""
+    ``support_gap_m``; None when there is none (an object held far from any surface). The camera is
+    static, so one frame's plane holds for the sequence. Without a plane nothing keeps the table out of a
+    propagated mask: it grows by the band every frame and the model with it (development box s1006 behind
+    the hand, 42 mm above the table where the tilt has not lowered it: mask IoU 1.00 → 0.12 by frame 64, 30
+    s per frame)."""
     inner = dilate_mask(mask, cfg.grow_px)
     ring = dilate_mask(inner, cfg.plane_ring_px) & ~inner & (depth_m > 0)
     ring_points = _subsample(backproject(depth_m, K, ring), 4000)

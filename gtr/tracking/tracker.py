@@ -160,7 +160,7 @@ class OnlineTracker(CorrespondenceTracking, Relocalisation, KeyframeRefinement, 
         frame = self._prepare(rgb, depth_m, mask, 0)
         frame.occluder = occluder
         pose = canonical_first_pose(depth_m, self.K, mask)
-        self.support_plane = find_support_plane(depth_m, self.K, mask)
+        self.support_plane = find_support_plane(depth_m, self.K, mask, self.config.propagation)
         kf = self._add_keyframe(index, frame, pose)
         frame.confidence = 1.0  # the object frame is defined by this frame
         self.history.append(pose)
@@ -264,7 +264,8 @@ class OnlineTracker(CorrespondenceTracking, Relocalisation, KeyframeRefinement, 
         for index, rgb, depth_m, mask, pose in keyframes:
             self._add_keyframe(index, self._prepare(rgb, depth_m, mask, 0), np.asarray(pose, np.float64))
         if keyframes:  # the first keyframe is frame 0 with its given mask, as in ``step``
-            self.support_plane = find_support_plane(keyframes[0][2], self.K, keyframes[0][3])
+            self.support_plane = find_support_plane(keyframes[0][2], self.K, keyframes[0][3],
+                                                    self.config.propagation)
         recent = [np.asarray(p, np.float64) for p in recent_poses]
         self.history = recent[-self.history_length:]
         before = recent[:len(recent) - lost_streak]

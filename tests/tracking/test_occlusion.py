@@ -46,6 +46,44 @@ def test_support_plane_is_the_turntable(hand_box):
     assert side.min() > -0.005 and side.min() < 0.03
 
 
+def _table_lowered(seq, plane: np.ndarray, drop_m: float) -> np.ndarray:
+    """Frame 0's depth with the table (pixels within 5 mm of ``plane``, off the mask) ``drop_m`` farther
+    from the object along its normal: the object then floats that much higher above it."""
+    depth = seq.depth_m(0).astype(np.float64).copy()
+    v, u = np.nonzero(depth > 0)
+    rays = np.stack([(u - seq.K[0, 2]) / seq.K[0, 0], (v - seq.K[1, 2]) / seq.K[1, 1], np.ones(len(u))], axis=1)
+    on_table = (np.abs(rays * depth[v, u][:, None] @ plane[:3] + plane[3]) < 0.005) & ~seq.mask(0)[v, u]
+    points = rays[on_table] * depth[v, u][on_table][:, None]
+    v_m, u_m = np.nonzero(seq.mask(0))
+    z_m = depth[v_m, u_m]
+    obj = np.stack([(u_m - seq.K[0, 2]) * z_m / seq.K[0, 0], (v_m - seq.K[1, 2]) * z_m / seq.K[1, 1], z_m], axis=1)
+    object_side = np.sign(np.median(obj @ plane[:3] + plane[3]))
+    lowered = plane[3] + object_side * drop_m          # n·x + d' = 0, drop_m farther from the object
+    depth[v[on_table], u[on_table]] = -lowered / (rays[on_table] @ plane[:3])
+    assert len(points) > 1000
+    return depth.astype(np.float32)
+
+
+def test_support_plane_found_under_an_object_held_above_it_and_the_tracker_uses_its_config(hand_box):
+    """An object 5 cm higher above its table than the generator's (dev box s1006 floats 42 mm above it at
+    frame 0) still gets the plane at the default ``support_gap_m``, not at the old 30 mm; the tracker's own
+    ``propagation`` settings decide it (it used the defaults whatever the config said)."""
+    from gtr.tracking.config import TrackerConfig
+    from gtr.tracking.occlusion import PropagationConfig
+    from gtr.tracking.tracker import OnlineTracker
+
+    seq = hand_box
+    plane = find_support_plane(seq.depth_m(0), seq.K, seq.mask(0))
+    depth = _table_lowered(seq, plane, 0.05)
+    lowered = find_support_plane(depth, seq.K, seq.mask(0))
+    assert lowered is not None and abs(lowered[:3] @ plane[:3]) > 0.999
+    assert find_support_plane(depth, seq.K, seq.mask(0), PropagationConfig(support_gap_m=0.03)) is None
+    for gap, found in ((0.03, False), (0.1, True)):
+        tracker = OnlineTracker(seq.K, TrackerConfig(propagation=PropagationConfig(support_gap_m=gap)))
+        tracker.step(seq.rgb(0), depth, seq.mask(0), index=0)
+        assert (tracker.support_plane is not None) is found, gap
+
+
 def test_propagated_mask_leaves_out_the_hand_and_the_table(hand_box):
     seq = hand_box
     plane = find_support_plane(seq.depth_m(0), seq.K, seq.mask(0))
