@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from gtr.geometry import backproject
+from gtr.geometry import backproject, ransac_plane
 
 
 @dataclass(frozen=True)
@@ -238,7 +238,7 @@ def _on_planes(depth: np.ndarray, valid: np.ndarray, K: np.ndarray, fit_region: 
     for _ in range(3):
         if len(remaining) < config.plane_min_share * len(points):
             break
-        plane, inliers = _ransac_plane(remaining, config.plane_tol_m, rng)
+        plane, inliers = ransac_plane(remaining, config.plane_tol_m, rng)
         if inliers.sum() < config.plane_min_share * len(points):
             break
         if keep is None or abs(keep @ plane[:3] + plane[3]) >= 2 * config.plane_tol_m:
@@ -246,28 +246,6 @@ def _on_planes(depth: np.ndarray, valid: np.ndarray, K: np.ndarray, fit_region: 
         remaining = remaining[~inliers]
     on_plane[box_pixels] = hit  # backproject walks the pixels in the same (row-major) order
     return on_plane
-
-
-def _ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, trials: int = 300
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """The plane (n, d), n·x + d = 0 with |n| = 1, holding most of ``points`` within ``tol_m`` (seeded
-    RANSAC over point triples, then a least-squares fit to its inliers) and the inlier flags. Seeded and
-    single-threaded, so that the same frame always gives the same mask (open3d's parallel RANSAC does not)."""
-    triples = points[rng.integers(0, len(points), (trials, 3))]
-    normals = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
-    length = np.linalg.norm(normals, axis=1)
-    usable = length > 1e-9
-    normals = normals[usable] / length[usable, None]
-    offsets = -np.einsum("ij,ij->i", normals, triples[usable, 0])
-    counts = (np.abs(points @ normals.T + offsets) < tol_m).sum(axis=0)
-    best = int(np.argmax(counts))
-    inliers = np.abs(points @ normals[best] + offsets[best]) < tol_m
-    centre = points[inliers].mean(axis=0)
-    normal = np.linalg.svd(points[inliers] - centre, full_matrices=False)[2][-1]
-    refit = np.abs((points - centre) @ normal) < tol_m
-    if refit.sum() >= inliers.sum():
-        return np.append(normal, -normal @ centre), refit
-    return np.append(normals[best], offsets[best]), inliers
 
 
 def _grabcut(rgb: np.ndarray, seed: np.ndarray, inside: np.ndarray, background: np.ndarray,

@@ -14,9 +14,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-import open3d as o3d
 
-from gtr.geometry import backproject, transform_points
+from gtr.geometry import backproject, ransac_plane, transform_points
 
 
 @dataclass(frozen=True)
@@ -94,21 +93,21 @@ def find_support_plane(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray,
     object_points = _subsample(backproject(depth_m, K, mask), 2000)
     if len(ring_points) < 200 or len(object_points) < 20:
         return None
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(ring_points))
+    remaining = ring_points
+    rng = np.random.default_rng(0)   # the same frame, the same plane, whatever ran before in the process
     best, best_gap = None, np.inf
     for _ in range(3):
-        if len(cloud.points) < cfg.plane_min_share * len(ring_points):
+        if len(remaining) < cfg.plane_min_share * len(ring_points):
             break
-        plane, inliers = cloud.segment_plane(cfg.plane_tol_m, 3, 200)
-        if len(inliers) < cfg.plane_min_share * len(ring_points):
+        plane, inliers = ransac_plane(remaining, cfg.plane_tol_m, rng)
+        if inliers.sum() < cfg.plane_min_share * len(ring_points):
             break
-        plane = np.asarray(plane, np.float64) / np.linalg.norm(plane[:3])
         side = object_points @ plane[:3] + plane[3]
         if np.median(side) < 0:
             side = -side
         if np.mean(side > -cfg.plane_tol_m) > 0.98 and side.min() < cfg.support_gap_m and side.min() < best_gap:
             best, best_gap = plane, float(side.min())
-        cloud = cloud.select_by_index(inliers, invert=True)
+        remaining = remaining[~inliers]
     return best
 
 
