@@ -33,7 +33,7 @@ REFINE_KEYS = (
     "spin_scan_gap_deg", "spin_scan_lookback", "spin_scan_static_exclusion_deg", "spin_scan_holds",
     "spin_scan_lost",
     "verify_geometry", "verify_fitness_margin", "verify_rmse_ratio", "silhouette_margin",
-    "silhouette_tolerance_px", "geometric_sigma_m", "anchor_points_lost", "anchor_points", "lost_anchor",
+    "silhouette_tolerance_px", "silhouette_propagated", "geometric_sigma_m", "anchor_points_lost", "anchor_points", "lost_anchor",
     "lost_observable_ratio", "lost_observable_ratio_translation", "coast_window", "coast_break_deg",
     "coast_rate_from_scans",
     "refine_all_frames", "splat",

@@ -72,6 +72,8 @@ class TrackerConfig:
     silhouette_margin: float = 0.02         # given masks: a pose whose model leaves the mask (share of points) by
                                             # this much more than ICP from the prediction does is replaced (0 = off)
     silhouette_tolerance_px: int = 3        # ... mask (and occluder) grown by this much first
+    silhouette_propagated: bool = True      # ... and propagated masks too (first-mask-only tracking; session 34:
+                                            # their depth-cut object pixels stay put when the pose slides)
     geometric_sigma_m: float = 0.001        # point-to-plane noise of the refinement
     anchor_points_lost: float = 1000.0
     anchor_points: float = 5.0              # weak tie of the refinement to its start (unobservable directions)

@@ -187,10 +187,11 @@ class OnlineTracker(CorrespondenceTracking, Relocalisation, KeyframeRefinement, 
         return pose, visibility
 
     def _verified(self, frame: TrackedFrame, pose: np.ndarray, predicted: np.ndarray) -> np.ndarray:
-        """The pose after the checks against the geometry (lost / re-localised frames) and the given mask."""
+        """The pose after the checks against the geometry (lost / re-localised frames) and the mask."""
         if self.config.verify_geometry and frame.flags & (FLAG_LOST | FLAG_RELOCALISED):
             pose = self._verify_geometry(frame, pose, predicted)
-        if self.config.silhouette_margin > 0 and not frame.flags & FLAG_MASK_PROPAGATED:
+        if self.config.silhouette_margin > 0 and (self.config.silhouette_propagated
+                                                  or not frame.flags & FLAG_MASK_PROPAGATED):
             pose = self._verify_silhouette(frame, pose, predicted)
         return pose
 
