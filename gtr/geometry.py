@@ -6,6 +6,8 @@ poses are ``ob_in_cam`` 4x4 float64 matrices with ``x_cam = T @ x_obj``.
 
 from __future__ import annotations
 
+from typing import Iterator
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -164,3 +166,18 @@ def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, tri
         normal = np.linalg.eigh(spread)[1][:, 0]
         offset = float(-normal @ centre)
     return np.append(normal, offset), np.abs(points @ normal + offset) < tol_m
+
+
+def dominant_planes(points: np.ndarray, tol_m: float, min_share: float, rng: np.random.Generator,
+                    at_most: int = 3) -> Iterator[np.ndarray]:
+    """Up to ``at_most`` planes (n, d) of ``points`` [P, 3], largest first (:func:`ransac_plane`, each
+    one's inliers removed before the next), while each holds at least ``min_share`` of all the points."""
+    remaining = points
+    for _ in range(at_most):
+        if len(remaining) < min_share * len(points):
+            return
+        plane, inliers = ransac_plane(remaining, tol_m, rng)
+        if inliers.sum() < min_share * len(points):
+            return
+        yield plane
+        remaining = remaining[~inliers]

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from gtr.geometry import backproject, ransac_plane
+from gtr.geometry import backproject, dominant_planes
 
 
 @dataclass(frozen=True)
@@ -232,18 +232,10 @@ def _on_planes(depth: np.ndarray, valid: np.ndarray, K: np.ndarray, fit_region: 
         return on_plane
     box_pixels = region & valid
     box_points = backproject(depth, K, box_pixels)
-    rng = np.random.default_rng(0)
     hit = np.zeros(len(box_points), bool)
-    remaining = points
-    for _ in range(3):
-        if len(remaining) < config.plane_min_share * len(points):
-            break
-        plane, inliers = ransac_plane(remaining, config.plane_tol_m, rng)
-        if inliers.sum() < config.plane_min_share * len(points):
-            break
+    for plane in dominant_planes(points, config.plane_tol_m, config.plane_min_share, np.random.default_rng(0)):
         if keep is None or abs(keep @ plane[:3] + plane[3]) >= 2 * config.plane_tol_m:
             hit |= np.abs(box_points @ plane[:3] + plane[3]) < config.plane_tol_m
-        remaining = remaining[~inliers]
     on_plane[box_pixels] = hit  # backproject walks the pixels in the same (row-major) order
     return on_plane
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from gtr.geometry import backproject, ransac_plane, transform_points
+from gtr.geometry import backproject, dominant_planes, transform_points
 
 
 @dataclass(frozen=True)
@@ -93,21 +93,14 @@ def find_support_plane(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray,
     object_points = _subsample(backproject(depth_m, K, mask), 2000)
     if len(ring_points) < 200 or len(object_points) < 20:
         return None
-    remaining = ring_points
     rng = np.random.default_rng(0)   # the same frame, the same plane, whatever ran before in the process
     best, best_gap = None, np.inf
-    for _ in range(3):
-        if len(remaining) < cfg.plane_min_share * len(ring_points):
-            break
-        plane, inliers = ransac_plane(remaining, cfg.plane_tol_m, rng)
-        if inliers.sum() < cfg.plane_min_share * len(ring_points):
-            break
+    for plane in dominant_planes(ring_points, cfg.plane_tol_m, cfg.plane_min_share, rng):
         side = object_points @ plane[:3] + plane[3]
         if np.median(side) < 0:
             side = -side
         if np.mean(side > -cfg.plane_tol_m) > 0.98 and side.min() < cfg.support_gap_m and side.min() < best_gap:
             best, best_gap = plane, float(side.min())
-        remaining = remaining[~inliers]
     return best
 
 

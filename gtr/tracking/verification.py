@@ -66,10 +66,10 @@ class PoseVerification:
         its object pixels are cut by depth and the support plane, so they stay where the object is when the
         pose slides; development boxes behind a hand, first mask only, slid 7–13 mm without it): where the
         geometry and the texture are both blind to a motion (a face-on box sliding along its stripes), the
-        model's outline is not. When the model at
-        ``pose`` leaves the mask (and the occluder in front of it) by ``silhouette_margin`` more of its points
-        than ICP started from the motion prediction does, and that ICP fits the geometry as well, it
-        replaces the pose (its spin about an axis the geometry cannot see stays the tracker's)."""
+        model's outline is not. When the model at ``pose`` leaves the mask (and the occluder in front of it)
+        by ``silhouette_margin`` more of its points than ICP started from the motion prediction does, and that
+        ICP fits the geometry as well, it replaces the pose (its spin about an axis the geometry cannot see
+        stays the tracker's)."""
         cfg = self.config
         if len(self.model) < 50:
             return pose

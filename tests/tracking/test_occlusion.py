@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gtr.geometry import invert_pose, make_pose, rotation_about
+from gtr.geometry import backproject, invert_pose, make_pose, rotation_about
 from gtr.io.sequence import open_sequence
 from gtr.synth.generate import SynthSpec, generate_sequence
 from gtr.synth.trajectory import TurntableTrajectory
@@ -49,18 +49,16 @@ def test_support_plane_is_the_turntable(hand_box):
 def _table_lowered(seq, plane: np.ndarray, drop_m: float) -> np.ndarray:
     """Frame 0's depth with the table (pixels within 5 mm of ``plane``, off the mask) ``drop_m`` farther
     from the object along its normal: the object then floats that much higher above it."""
-    depth = seq.depth_m(0).astype(np.float64).copy()
-    v, u = np.nonzero(depth > 0)
+    depth = seq.depth_m(0).astype(np.float64)
+    off_mask = (depth > 0) & ~seq.mask(0)
+    v, u = np.nonzero(off_mask)                 # backproject walks the pixels in the same (row-major) order
+    on_table = np.abs(backproject(depth, seq.K, off_mask) @ plane[:3] + plane[3]) < 0.005
+    assert on_table.sum() > 1000
+    object_side = np.sign(np.median(backproject(depth, seq.K, seq.mask(0)) @ plane[:3] + plane[3]))
+    lowered = plane[3] + object_side * drop_m   # n·x + d' = 0, drop_m farther from the object
+    v, u = v[on_table], u[on_table]
     rays = np.stack([(u - seq.K[0, 2]) / seq.K[0, 0], (v - seq.K[1, 2]) / seq.K[1, 1], np.ones(len(u))], axis=1)
-    on_table = (np.abs(rays * depth[v, u][:, None] @ plane[:3] + plane[3]) < 0.005) & ~seq.mask(0)[v, u]
-    points = rays[on_table] * depth[v, u][on_table][:, None]
-    v_m, u_m = np.nonzero(seq.mask(0))
-    z_m = depth[v_m, u_m]
-    obj = np.stack([(u_m - seq.K[0, 2]) * z_m / seq.K[0, 0], (v_m - seq.K[1, 2]) * z_m / seq.K[1, 1], z_m], axis=1)
-    object_side = np.sign(np.median(obj @ plane[:3] + plane[3]))
-    lowered = plane[3] + object_side * drop_m          # n·x + d' = 0, drop_m farther from the object
-    depth[v[on_table], u[on_table]] = -lowered / (rays[on_table] @ plane[:3])
-    assert len(points) > 1000
+    depth[v, u] = -lowered / (rays @ plane[:3])
     return depth.astype(np.float32)
 
 
