@@ -47,6 +47,10 @@ class TrackerConfig:
     photometric_points: int = 1500          # keyframe pixels in the joint photometric + geometric refinement
     photometric_blur_px: tuple[float, ...] = (3.0, 1.0)
     refine_iterations: int = 5              # Levenberg–Marquardt steps per image level
+    refine_repeat_rounds: int = 4           # extra association rounds at a gate while the pose still moves (not
+                                            # where it is blind to a spin the model revolves about) ...
+    refine_repeat_deg: float = 0.2          # ... by more than this rotation ...
+    refine_repeat_m: float = 0.0005         # ... or this translation in its round
     image_term_low_texture: bool = False    # keep the photometric term on low-texture frames
     static_appearance_tol: float = 0.6      # drop keyframe samples the frame repeats at the same pixel (0 = off)
     spin_scan_deg: float = 8.0              # low texture + a blind rotation: 1-D photometric search ± this (0 = off)
@@ -54,6 +58,7 @@ class TrackerConfig:
     spin_scan_min_gain: float = 0.1         # ... kept when it lowers the cost by this share of the start's
     spin_scan_min_distinct: float = 0.3     # ... and lies this share below the scan's median cost
     spin_scan_min_samples: int = 30         # ... changed samples it needs
+    spin_scan_min_revolution: float = 0.95  # ... only where this share of the model turns onto itself about the axis
     spin_print_frames: int = 8              # ... compares print images: each divided by the median of this many
                                             #     recent keyframes (static shading removed); 0 = plain images
     spin_print_static_tol: float = 0.3      # ... print images: drop samples the frame repeats at the same pixel
@@ -69,6 +74,8 @@ class TrackerConfig:
     verify_geometry: bool = True            # lost / re-localised poses must fit the model as well as ICP does
     verify_fitness_margin: float = 0.05     # ... ICP from the prediction wins by this much more fitness
     verify_rmse_ratio: float = 0.8          # ... or, at equal fitness, by this ratio of inlier RMSE
+    verify_rejected: bool = True            # ... also poses whose refinement was rejected (no geometric support)
+    verify_jump_deg: float = 0.0            # ... also poses this far (°) from the motion prediction (0 = off)
     silhouette_margin: float = 0.02         # given masks: a pose whose model leaves the mask (share of points) by
                                             # this much more than ICP from the prediction does is replaced (0 = off)
     silhouette_tolerance_px: int = 3        # ... mask (and occluder) grown by this much first

@@ -7,7 +7,7 @@ import numpy as np
 import open3d as o3d
 from scipy.spatial import cKDTree
 
-from gtr.geometry import invert_pose, lift, transform_points
+from gtr.geometry import invert_pose, lift, rotation_about, transform_points
 
 
 def view_cosines(points_px: np.ndarray, depth_m: np.ndarray, K: np.ndarray, step_px: float = 2.0) -> np.ndarray:
@@ -82,6 +82,25 @@ class ObjectModel:
 
     def __len__(self) -> int:
         return len(self.cloud.points)
+
+
+def revolution_share(model: ObjectModel, axis_obj: tuple[np.ndarray, np.ndarray], angle_deg: float = 10.0,
+                     tol_m: float = 0.003) -> float:
+    """Share of the model's points that stay on the model's surface (point-to-plane distance to the nearest
+    model point within ``tol_m``) when the model turns ±``angle_deg`` about ``axis_obj`` (unit direction,
+    a point on it; object frame, metres): about 1 for a surface of revolution about that axis (a can's
+    spin), the share of the faces perpendicular to it for a box (its face normal)."""
+    if len(model) == 0:
+        return 0.0
+    direction, centre = (np.asarray(a, np.float64) for a in axis_obj)
+    points, normals = model.points, model.normals
+    shares = []
+    for sign in (1.0, -1.0):
+        turned = (points - centre) @ rotation_about(direction, sign * np.radians(angle_deg)).T + centre
+        _, nearest = model.tree.query(turned)
+        off = np.abs(np.einsum("ij,ij->i", turned - points[nearest], normals[nearest]))
+        shares.append(float(np.mean(off <= tol_m)))
+    return min(shares)
 
 
 def associate(points_cam: np.ndarray, model: ObjectModel, ob_in_cam: np.ndarray, gate_m: float

@@ -14,7 +14,7 @@ from gtr.lie import angle_about
 from gtr.results import FLAG_GS_REFINED, FLAG_GS_REJECTED, FLAG_ICP_REJECTED, FLAG_LOST, FLAG_SPIN_SCANNED
 from gtr.tracking.direct import (GeometricTarget, PhotometricTarget, align, blind_rotation_axis, drop_static_samples,
                                  spin_scan, unobservable_anchor)
-from gtr.tracking.object_model import ObjectModel, associate, frame_cloud, geometric_complexity
+from gtr.tracking.object_model import ObjectModel, associate, frame_cloud, geometric_complexity, revolution_share
 from gtr.tracking.print_image import mask_box, print_image, static_background
 from gtr.tracking.state import Keyframe, TrackedFrame
 
@@ -28,7 +28,9 @@ class KeyframeRefinement:
 
         Correspondences are re-found only between rounds, not inside the solver, so that directions the
         geometry cannot see are not dragged by the partial view's boundary; implausible corrections
-        are rejected.
+        are rejected. A round before the last is repeated (``refine_repeat_rounds``) while the pose still
+        moves in it — a coarse pose degrees off (dense matches dragged by a hand's edge) needs more than
+        one association — except where the geometry is blind to a spin the model revolves about.
         """
         frame.cloud = frame_cloud(frame.depth_m, self.K, frame.mask, self.config.voxel_m)
         return self._refine_against(frame, pose, self.model, self.keyframes[-1])
@@ -60,7 +62,9 @@ class KeyframeRefinement:
             scan_target = drop_static_samples(keyframe.photometric, frame.photo_image, cfg.static_appearance_tol)
         corners = np.asarray(model.cloud.get_axis_aligned_bounding_box().get_box_points())
         refined = pose
-        for round_index, gate in enumerate(cfg.icp_distances_m):
+        round_index, repeats = 0, cfg.refine_repeat_rounds
+        while round_index < len(cfg.icp_distances_m):
+            gate = cfg.icp_distances_m[round_index]
             frame_idx, model_idx, fitness = associate(points, model, refined, gate)
             if fitness < cfg.icp_min_fitness or len(frame_idx) < 10:
                 frame.flags |= FLAG_ICP_REJECTED
@@ -85,8 +89,11 @@ class KeyframeRefinement:
             if last_round:  # after a geometric round: a shift left in the start would read as spin
                 axis = blind_rotation_axis(refined, geometric, cfg.lost_observable_ratio)
                 frame.spin_blind = axis is not None
-                if axis is not None and scan_target is not None and len(scan_target) >= cfg.spin_scan_min_samples:
+                scannable = axis is not None and scan_target is not None \
+                    and len(scan_target) >= cfg.spin_scan_min_samples
+                if scannable:
                     frame.blind_axis = axis[0]
+                if scannable and self._revolves(model, refined, axis):  # a box face-on: no spin to read
                     target, image, reference = self._spin_comparison(frame, refined, axis, keyframe, scan_target)
                     gain = cfg.spin_scan_min_gain if reference is None else cfg.spin_print_min_gain
                     static = _static_angle_deg(refined, keyframe if reference is None else reference, axis)
@@ -104,13 +111,38 @@ class KeyframeRefinement:
             result = align(refined, self.K, image_target, frame.photo_image, geometric, cfg.geometric_sigma_m,
                            levels, cfg.refine_iterations, anchors_obj=corners, anchor_points=anchor,
                            blind_anchor=blind)
+            step_deg = geodesic_deg(result.ob_in_cam[:3, :3], refined[:3, :3])
+            step_m = np.linalg.norm(result.ob_in_cam[:3, 3] - refined[:3, 3])
+            moved = not last_round and (step_deg > cfg.refine_repeat_deg or step_m > cfg.refine_repeat_m)
             refined = result.ob_in_cam
+            if moved and repeats > 0 and not self._spins_freely(model, refined, geometric):
+                repeats -= 1  # still moving: associate again at this gate (the start was far off)
+                continue
+            round_index += 1
         correction_deg = geodesic_deg(refined[:3, :3], pose[:3, :3])
         correction_m = np.linalg.norm(refined[:3, 3] - pose[:3, 3])
         if correction_deg > cfg.icp_max_correction_deg or correction_m > cfg.icp_max_correction_m:
             frame.flags |= FLAG_ICP_REJECTED
             return pose
         return refined
+
+    def _spins_freely(self, model: ObjectModel, pose: np.ndarray, geometric: GeometricTarget) -> bool:
+        """Whether the geometry at ``pose`` is blind to a rotation the model is symmetric about (a can's
+        spin): more association rounds would only let that spin follow the partial view's boundary. A box
+        seen face-on is blind about its face normal too, but its faces' edges do say where it is."""
+        axis = blind_rotation_axis(pose, geometric, self.config.lost_observable_ratio)
+        return axis is not None and self._revolves(model, pose, axis)
+
+    def _revolves(self, model: ObjectModel, pose: np.ndarray, axis: tuple[np.ndarray, np.ndarray]) -> bool:
+        """Whether the model is a surface of revolution about the blind ``axis`` (camera frame) at ``pose``
+        (``spin_scan_min_revolution``): the spin scan reads a symmetric object's spin from its print; a box
+        seen face-on is blind about its face normal too, and there the scan only follows the print's shading."""
+        need = self.config.spin_scan_min_revolution
+        if need <= 0:
+            return True
+        rotation, translation = pose[:3, :3], pose[:3, 3]
+        axis_obj = (rotation.T @ axis[0], rotation.T @ (axis[1] - translation))
+        return revolution_share(model, axis_obj) >= need
 
     def _spin_comparison(self, frame: TrackedFrame, pose: np.ndarray, axis: tuple[np.ndarray, np.ndarray],
                          keyframe: Keyframe, plain: PhotometricTarget

@@ -29,9 +29,9 @@ import time
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from gtr.geometry import canonical_first_pose, invert_pose, is_rigid
-from gtr.results import (FLAG_COAST_STOPPED, FLAG_LOST, FLAG_LOW_TEXTURE, FLAG_MASK_PROPAGATED, FLAG_OCCLUDED,
-                         FLAG_RELOCALISED, FLAG_SPIN_BLIND, FLAG_SPIN_SCANNED, FrameResult)
+from gtr.geometry import canonical_first_pose, geodesic_deg, invert_pose, is_rigid
+from gtr.results import (FLAG_COAST_STOPPED, FLAG_ICP_REJECTED, FLAG_LOST, FLAG_LOW_TEXTURE, FLAG_MASK_PROPAGATED,
+                         FLAG_OCCLUDED, FLAG_RELOCALISED, FLAG_SPIN_BLIND, FLAG_SPIN_SCANNED, FrameResult)
 from gtr.tracking.features import (SiftDetector, appearance_complexity, corner_points, high_pass, informative_points,
                                    local_normalise, structure_tensors, to_gray)
 from gtr.tracking.direct import photometric_image, sample_target
@@ -188,12 +188,22 @@ class OnlineTracker(CorrespondenceTracking, Relocalisation, KeyframeRefinement, 
 
     def _verified(self, frame: TrackedFrame, pose: np.ndarray, predicted: np.ndarray) -> np.ndarray:
         """The pose after the checks against the geometry (lost / re-localised frames) and the mask."""
-        if self.config.verify_geometry and frame.flags & (FLAG_LOST | FLAG_RELOCALISED):
+        if self.config.verify_geometry and self._doubtful(frame, pose, predicted):
             pose = self._verify_geometry(frame, pose, predicted)
         if self.config.silhouette_margin > 0 and (self.config.silhouette_propagated
                                                   or not frame.flags & FLAG_MASK_PROPAGATED):
             pose = self._verify_silhouette(frame, pose, predicted)
         return pose
+
+    def _doubtful(self, frame: TrackedFrame, pose: np.ndarray, predicted: np.ndarray) -> bool:
+        """Whether the geometry check applies: a lost or re-localised frame, a pose whose refinement was
+        rejected (``verify_rejected``), or one that jumped ``verify_jump_deg`` from the motion prediction."""
+        cfg = self.config
+        if frame.flags & (FLAG_LOST | FLAG_RELOCALISED):
+            return True
+        if cfg.verify_rejected and frame.flags & FLAG_ICP_REJECTED:
+            return True
+        return cfg.verify_jump_deg > 0 and geodesic_deg(pose[:3, :3], predicted[:3, :3]) > cfg.verify_jump_deg
 
     def _update_motion(self, frame: TrackedFrame, pose: np.ndarray, predicted: np.ndarray, returning: bool) -> None:
         """The pose history and the coasting state after a frame: a lost frame coasts on the velocity of

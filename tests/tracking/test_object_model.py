@@ -49,3 +49,34 @@ def test_geometric_complexity_orders_box_below_dino(box_sequence, tmp_path):
     flat = geometric_complexity(frame_cloud(box_sequence.depth_m(0), box_sequence.K, box_sequence.mask(0), 0.003), 0.01)
     curved = geometric_complexity(frame_cloud(dino.depth_m(0), dino.K, dino.mask(0), 0.003), 0.01)
     assert 0 <= flat < curved < 1 / 3, (flat, curved)
+
+
+def _model_of(points: np.ndarray, normals: np.ndarray) -> ObjectModel:
+    import open3d as o3d
+
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    cloud.normals = o3d.utility.Vector3dVector(normals)
+    model = ObjectModel(0.003)
+    model.add(cloud, np.eye(4))
+    return model
+
+
+def test_revolution_share_tells_a_can_from_a_box_seen_face_on():
+    """A can's mantle (half of it, as a partial model is) turns onto itself about its axis, also 1.5 mm
+    off it; a box (two faces, the front one perpendicular to the axis) keeps only that face."""
+    from gtr.tracking.object_model import revolution_share
+
+    rng = np.random.default_rng(0)
+    angle, height = rng.uniform(0, np.pi, 4000), rng.uniform(-0.05, 0.05, 4000)
+    radial = np.stack([np.cos(angle), np.sin(angle), np.zeros_like(angle)], axis=1)
+    can = _model_of(0.033 * radial + np.stack([0 * angle, 0 * angle, height], axis=1), radial)
+    axis = np.array([0.0, 0.0, 1.0])
+    assert revolution_share(can, (axis, np.zeros(3))) > 0.97
+    assert revolution_share(can, (axis, np.array([0.0015, 0.0, 0.0]))) > 0.9
+    a, b = rng.uniform(-0.05, 0.05, (2, 3000))
+    front = np.stack([a, b, np.full_like(a, -0.03)], axis=1)          # the face perpendicular to z
+    side = np.stack([np.full_like(a, 0.05), a, 0.03 * b / 0.05], axis=1)  # a face along z
+    normals = np.vstack([np.tile([0.0, 0.0, -1.0], (3000, 1)), np.tile([1.0, 0.0, 0.0], (3000, 1))])
+    box = _model_of(np.vstack([front, side]), normals)
+    share = revolution_share(box, (axis, np.zeros(3)))
+    assert 0.3 < share < 0.75  # the front face stays, the side face leaves its plane

@@ -196,3 +196,57 @@ def test_geometry_overrules_a_lost_pose_that_the_model_contradicts(box_sequence)
     frame = tracker._prepare(seq.rgb(6), seq.depth_m(6), seq.mask(6), FLAG_LOST)
     kept = tracker._verify_geometry(frame, truth, truth)
     assert not frame.flags & FLAG_GEOMETRY_OVERRULED and np.allclose(kept, truth)
+
+
+def test_refinement_from_a_far_start_associates_again_until_it_settles(box_sequence):
+    """A coarse pose 7° off about the optical axis (a dense registration misled by a hand's edge) on a box
+    half hidden (its mask's left half cut) and a short solver (2 steps per round): the two association
+    rounds leave degrees of error, the repeated rounds (``refine_repeat_rounds``) reach the truth."""
+    from dataclasses import replace
+
+    from gtr.geometry import make_pose, rotation_about
+
+    seq = box_sequence
+    tracker = OnlineTracker(seq.K, TrackerConfig())
+    for i in range(6):
+        tracker.step(seq.rgb(i), seq.depth_m(i), seq.mask(i))
+    truth = seq.gt_pose(6) @ invert_pose(seq.gt_pose(0)) @ tracker.history[0]
+    start = make_pose(rotation_about([0.0, 0.0, 1.0], np.radians(7.0)), np.zeros(3)) @ truth
+    start[:3, 3] = truth[:3, 3] + [0.004, 0.0, 0.0]
+    half = seq.mask(6).copy()
+    columns = np.flatnonzero(half.any(axis=0))
+    half[:, : columns[0] + len(columns) // 2] = False
+    errors = {}
+    for repeats in (0, 4):
+        tracker.config = replace(TrackerConfig(), refine_repeat_rounds=repeats, refine_iterations=2)
+        frame = tracker._prepare(seq.rgb(6), seq.depth_m(6), half, 0)
+        errors[repeats] = geodesic_deg(tracker._refine(frame, start)[:3, :3], truth[:3, :3])
+    assert errors[0] > 1.5 and errors[4] < 0.3, errors
+
+
+def test_a_pose_whose_refinement_was_rejected_or_that_jumped_is_checked_against_the_geometry(box_sequence):
+    """A 12° jump the refinement rejected (no geometric support) stays without ``verify_rejected`` and is
+    overruled by ICP from the prediction with it; ``verify_jump_deg`` catches the same jump by its size."""
+    from dataclasses import replace
+
+    from gtr.geometry import make_pose, rotation_about
+    from gtr.results import FLAG_GEOMETRY_OVERRULED, FLAG_ICP_REJECTED
+
+    seq = box_sequence
+    tracker = OnlineTracker(seq.K, TrackerConfig(silhouette_margin=0.0))
+    for i in range(6):
+        tracker.step(seq.rgb(i), seq.depth_m(i), seq.mask(i))
+    truth = seq.gt_pose(6) @ invert_pose(seq.gt_pose(0)) @ tracker.history[0]
+    wrong = make_pose(rotation_about([0, 1, 0], np.radians(12.0)), np.zeros(3)) @ truth
+    wrong[:3, 3] = truth[:3, 3]
+    for settings, flags, overruled in ((dict(verify_rejected=False), FLAG_ICP_REJECTED, False),
+                                       (dict(verify_rejected=True), FLAG_ICP_REJECTED, True),
+                                       (dict(verify_jump_deg=5.0), 0, True),
+                                       (dict(verify_jump_deg=15.0), 0, False)):
+        tracker.config = replace(TrackerConfig(silhouette_margin=0.0), **settings)
+        frame = tracker._prepare(seq.rgb(6), seq.depth_m(6), seq.mask(6), flags)
+        verified = tracker._verified(frame, wrong, truth)
+        assert bool(frame.flags & FLAG_GEOMETRY_OVERRULED) == overruled, settings
+        assert geodesic_deg(verified[:3, :3], truth[:3, :3]) < (1.0 if overruled else 100.0)
+        if not overruled:
+            assert np.allclose(verified, wrong)
