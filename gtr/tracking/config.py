@@ -47,8 +47,9 @@ class TrackerConfig:
     photometric_points: int = 1500          # keyframe pixels in the joint photometric + geometric refinement
     photometric_blur_px: tuple[float, ...] = (3.0, 1.0)
     refine_iterations: int = 5              # Levenberg–Marquardt steps per image level
-    refine_repeat_rounds: int = 4           # extra association rounds at a gate while the pose still moves (not
-                                            # where it is blind to a spin the model revolves about) ...
+    refine_repeat_rounds: int = 4           # dense-matched frames: extra association rounds at a gate while the
+                                            # pose still moves (not where the geometry is blind to a spin the
+                                            # model revolves about) ...
     refine_repeat_deg: float = 0.2          # ... by more than this rotation ...
     refine_repeat_m: float = 0.0005         # ... or this translation in its round
     image_term_low_texture: bool = False    # keep the photometric term on low-texture frames

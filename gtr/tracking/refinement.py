@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from gtr.geometry import geodesic_deg, invert_pose, project, transform_points
 from gtr.lie import angle_about
-from gtr.results import FLAG_GS_REFINED, FLAG_GS_REJECTED, FLAG_ICP_REJECTED, FLAG_LOST, FLAG_SPIN_SCANNED
+from gtr.results import FLAG_DENSE, FLAG_GS_REFINED, FLAG_GS_REJECTED, FLAG_ICP_REJECTED, FLAG_LOST, FLAG_SPIN_SCANNED
 from gtr.tracking.direct import (GeometricTarget, PhotometricTarget, align, blind_rotation_axis, drop_static_samples,
                                  spin_scan, unobservable_anchor)
 from gtr.tracking.object_model import ObjectModel, associate, frame_cloud, geometric_complexity, revolution_share
@@ -28,9 +28,10 @@ class KeyframeRefinement:
 
         Correspondences are re-found only between rounds, not inside the solver, so that directions the
         geometry cannot see are not dragged by the partial view's boundary; implausible corrections
-        are rejected. A round before the last is repeated (``refine_repeat_rounds``) while the pose still
-        moves in it — a coarse pose degrees off (dense matches dragged by a hand's edge) needs more than
-        one association — except where the geometry is blind to a spin the model revolves about.
+        are rejected. On a frame the dense matcher tracked, a round before the last is repeated
+        (``refine_repeat_rounds``) while the pose still moves in it — a coarse pose degrees off (dense
+        matches dragged by a hand's edge) needs more than one association — except where the geometry is
+        blind to a spin the model revolves about.
         """
         frame.cloud = frame_cloud(frame.depth_m, self.K, frame.mask, self.config.voxel_m)
         return self._refine_against(frame, pose, self.model, self.keyframes[-1])
@@ -62,7 +63,9 @@ class KeyframeRefinement:
             scan_target = drop_static_samples(keyframe.photometric, frame.photo_image, cfg.static_appearance_tol)
         corners = np.asarray(model.cloud.get_axis_aligned_bounding_box().get_box_points())
         refined = pose
-        round_index, repeats = 0, cfg.refine_repeat_rounds
+        # Dense matches on low texture can drag the coarse pose degrees off (a hand's edge); query-point
+        # tracks leave it within a fraction of one, where more rounds only follow the depth noise.
+        round_index, repeats = 0, cfg.refine_repeat_rounds if frame.flags & FLAG_DENSE else 0
         while round_index < len(cfg.icp_distances_m):
             gate = cfg.icp_distances_m[round_index]
             frame_idx, model_idx, fitness = associate(points, model, refined, gate)

@@ -201,10 +201,12 @@ def test_geometry_overrules_a_lost_pose_that_the_model_contradicts(box_sequence)
 def test_refinement_from_a_far_start_associates_again_until_it_settles(box_sequence):
     """A coarse pose 7° off about the optical axis (a dense registration misled by a hand's edge) on a box
     half hidden (its mask's left half cut) and a short solver (2 steps per round): the two association
-    rounds leave degrees of error, the repeated rounds (``refine_repeat_rounds``) reach the truth."""
+    rounds leave degrees of error, the repeated rounds (``refine_repeat_rounds``) reach the truth on a
+    dense-matched frame; a frame the query points tracked keeps the fixed rounds."""
     from dataclasses import replace
 
     from gtr.geometry import make_pose, rotation_about
+    from gtr.results import FLAG_DENSE
 
     seq = box_sequence
     tracker = OnlineTracker(seq.K, TrackerConfig())
@@ -217,16 +219,18 @@ def test_refinement_from_a_far_start_associates_again_until_it_settles(box_seque
     columns = np.flatnonzero(half.any(axis=0))
     half[:, : columns[0] + len(columns) // 2] = False
     errors = {}
-    for repeats in (0, 4):
+    for repeats, flags in ((0, FLAG_DENSE), (4, FLAG_DENSE), (4, 0)):
         tracker.config = replace(TrackerConfig(), refine_repeat_rounds=repeats, refine_iterations=2)
-        frame = tracker._prepare(seq.rgb(6), seq.depth_m(6), half, 0)
-        errors[repeats] = geodesic_deg(tracker._refine(frame, start)[:3, :3], truth[:3, :3])
-    assert errors[0] > 1.5 and errors[4] < 0.3, errors
+        frame = tracker._prepare(seq.rgb(6), seq.depth_m(6), half, flags)
+        errors[repeats, flags] = geodesic_deg(tracker._refine(frame, start)[:3, :3], truth[:3, :3])
+    assert errors[0, FLAG_DENSE] > 1.5 and errors[4, FLAG_DENSE] < 0.3, errors
+    assert errors[4, 0] == pytest.approx(errors[0, FLAG_DENSE], abs=1e-9)  # tracked points: the fixed rounds
 
 
 def test_a_pose_whose_refinement_was_rejected_or_that_jumped_is_checked_against_the_geometry(box_sequence):
-    """A 12° jump the refinement rejected (no geometric support) stays without ``verify_rejected`` and is
-    overruled by ICP from the prediction with it; ``verify_jump_deg`` catches the same jump by its size."""
+    """A 40° jump (ICP started there does not come back) that the refinement rejected stays without
+    ``verify_rejected`` and is overruled by ICP from the prediction with it; ``verify_jump_deg`` catches
+    the same jump by its size."""
     from dataclasses import replace
 
     from gtr.geometry import make_pose, rotation_about
@@ -237,12 +241,12 @@ def test_a_pose_whose_refinement_was_rejected_or_that_jumped_is_checked_against_
     for i in range(6):
         tracker.step(seq.rgb(i), seq.depth_m(i), seq.mask(i))
     truth = seq.gt_pose(6) @ invert_pose(seq.gt_pose(0)) @ tracker.history[0]
-    wrong = make_pose(rotation_about([0, 1, 0], np.radians(12.0)), np.zeros(3)) @ truth
+    wrong = make_pose(rotation_about([0, 1, 0], np.radians(40.0)), np.zeros(3)) @ truth
     wrong[:3, 3] = truth[:3, 3]
     for settings, flags, overruled in ((dict(verify_rejected=False), FLAG_ICP_REJECTED, False),
                                        (dict(verify_rejected=True), FLAG_ICP_REJECTED, True),
                                        (dict(verify_jump_deg=5.0), 0, True),
-                                       (dict(verify_jump_deg=15.0), 0, False)):
+                                       (dict(verify_jump_deg=50.0), 0, False)):
         tracker.config = replace(TrackerConfig(silhouette_margin=0.0), **settings)
         frame = tracker._prepare(seq.rgb(6), seq.depth_m(6), seq.mask(6), flags)
         verified = tracker._verified(frame, wrong, truth)
