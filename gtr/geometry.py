@@ -137,6 +137,14 @@ def look_at(eye: np.ndarray, target: np.ndarray, down_hint: np.ndarray = np.arra
     return invert_pose(cam_to_obj)
 
 
+def subsample(points: np.ndarray, at_most: int, seed: int = 0) -> np.ndarray:
+    """At most ``at_most`` of the rows of ``points``, a seeded draw without replacement (all of them, in order,
+    when there are no more): the same input gives the same subset whatever ran before in the process."""
+    if len(points) <= at_most:
+        return points
+    return points[np.random.default_rng(seed).choice(len(points), at_most, replace=False)]
+
+
 def ransac_plane(points: np.ndarray, tol_m: float, rng: np.random.Generator, trials: int = 300
                  ) -> tuple[np.ndarray, np.ndarray]:
     """The plane (n, d), n·x + d = 0 with |n| = 1, that holds most of ``points`` [P, 3] within ``tol_m``,

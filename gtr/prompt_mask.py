@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from gtr.geometry import backproject, dominant_planes
+from gtr.geometry import backproject, dominant_planes, subsample
 
 
 @dataclass(frozen=True)
@@ -224,9 +224,7 @@ def _on_planes(depth: np.ndarray, valid: np.ndarray, K: np.ndarray, fit_region: 
     the ``fit_region`` pixels' points (each holding ``plane_min_share`` of them), but for a plane through
     the 3D point ``keep`` (the prompt's point lies on the object, not on the background)."""
     ring = fit_region & valid
-    points = backproject(depth, K, ring)
-    if len(points) > 4000:
-        points = points[np.random.default_rng(0).choice(len(points), 4000, replace=False)]
+    points = subsample(backproject(depth, K, ring), 4000)
     on_plane = np.zeros(depth.shape, bool)
     if len(points) < 200:
         return on_plane

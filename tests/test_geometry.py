@@ -1,10 +1,10 @@
-"""gtr.geometry's plane fit against a known plane."""
+"""gtr.geometry's plane fit against a known plane, and its seeded point subsample."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from gtr.geometry import ransac_plane
+from gtr.geometry import ransac_plane, subsample
 
 
 def _table(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float]:
@@ -31,3 +31,14 @@ def test_ransac_plane_finds_the_table_and_is_deterministic():
     assert inliers[:3000].mean() > 0.99 and not inliers[3090:].any()
     again, _ = ransac_plane(points, 0.005, np.random.default_rng(0))
     assert np.array_equal(plane, again)
+
+
+def test_subsample_draws_distinct_rows_the_same_way_each_time_and_keeps_small_sets_whole():
+    points = np.arange(3000, dtype=float).reshape(1000, 3)
+    drawn = subsample(points, 100)
+    assert drawn.shape == (100, 3)
+    assert len(np.unique(drawn[:, 0])) == 100 and np.isin(drawn[:, 0], points[:, 0]).all()
+    np.random.seed(5)  # the global state does not matter
+    assert np.array_equal(drawn, subsample(points, 100))
+    assert not np.array_equal(drawn, subsample(points, 100, seed=1))
+    assert np.array_equal(subsample(points[:50], 100), points[:50])

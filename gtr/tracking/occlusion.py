@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from gtr.geometry import backproject, dominant_planes, transform_points
+from gtr.geometry import backproject, dominant_planes, subsample, transform_points
 
 
 @dataclass(frozen=True)
@@ -89,8 +89,8 @@ def find_support_plane(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray,
     s per frame)."""
     inner = dilate_mask(mask, cfg.grow_px)
     ring = dilate_mask(inner, cfg.plane_ring_px) & ~inner & (depth_m > 0)
-    ring_points = _subsample(backproject(depth_m, K, ring), 4000)
-    object_points = _subsample(backproject(depth_m, K, mask), 2000)
+    ring_points = subsample(backproject(depth_m, K, ring), 4000)
+    object_points = subsample(backproject(depth_m, K, mask), 2000)
     if len(ring_points) < 200 or len(object_points) < 20:
         return None
     rng = np.random.default_rng(0)   # the same frame, the same plane, whatever ran before in the process
@@ -102,13 +102,6 @@ def find_support_plane(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray,
         if np.mean(side > -cfg.plane_tol_m) > 0.98 and side.min() < cfg.support_gap_m and side.min() < best_gap:
             best, best_gap = plane, float(side.min())
     return best
-
-
-def _subsample(points: np.ndarray, at_most: int) -> np.ndarray:
-    """At most ``at_most`` of the points (a seeded draw)."""
-    if len(points) <= at_most:
-        return points
-    return points[np.random.default_rng(0).choice(len(points), at_most, replace=False)]
 
 
 def _plane_distance(depth_m: np.ndarray, K: np.ndarray, plane: np.ndarray, region: np.ndarray) -> np.ndarray:
