@@ -28,6 +28,7 @@ SCHEMA = "schema"  # the option name of every group's schema
 REFINE_KEYS = (
     "voxel_m", "icp_distances_m", "icp_min_fitness", "icp_max_correction_deg", "icp_max_correction_m",
     "photometric_points", "photometric_blur_px", "refine_iterations", "image_term_low_texture",
+    "image_term_max_complexity",
     "static_appearance_tol", "spin_scan_deg", "spin_scan_step_deg", "spin_scan_min_gain", "spin_scan_min_distinct",
     "spin_scan_min_samples", "spin_scan_min_revolution",
     "spin_print_frames", "spin_print_static_tol", "spin_print_min_gain",
