@@ -54,7 +54,8 @@ class TrackerConfig:
     refine_repeat_m: float = 0.0005         # ... or this translation in its round
     image_term_low_texture: bool = False    # keep the photometric term on low-texture frames
     image_term_max_complexity: float = 0.0  # textured frames: no photometric term where the keyframe's geometric
-                                            # complexity is above this (the geometry holds the pose; 0 = off)
+                                            # complexity is above this and the geometry sees every rotation
+                                            # (it holds the pose; 0 = off)
     static_appearance_tol: float = 0.6      # drop keyframe samples the frame repeats at the same pixel (0 = off)
     spin_scan_deg: float = 8.0              # low texture + a blind rotation: 1-D photometric search ± this (0 = off)
     spin_scan_step_deg: float = 0.5

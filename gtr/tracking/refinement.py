@@ -47,13 +47,14 @@ class KeyframeRefinement:
         # shadows) and vote for "still", unless those samples are dropped (static_appearance_tol) —
         # then it is used on low-texture frames, lost or not (image_term_low_texture).
         # Lost (textured): no texture evidence supports the start, so the image term would only pull toward "still".
-        # Optionally (image_term_max_complexity) none against a keyframe of rich geometry either: on a plain
-        # print the "texture" is shading, which the image term follows while the geometry alone holds the pose.
+        # Optionally (image_term_max_complexity) none against a keyframe of rich geometry either, while the last
+        # refinement's geometry saw every rotation: on a plain print the "texture" is shading, which the image
+        # term follows while the geometry alone holds the pose (a symmetric object's spin needs the image).
         if frame.low_texture:
             use_image = cfg.image_term_low_texture
         else:
             use_image = not frame.flags & FLAG_LOST and not (
-                0 < cfg.image_term_max_complexity < keyframe.geometric_complexity)
+                0 < cfg.image_term_max_complexity < keyframe.geometric_complexity and not self._spin_blind)
         photometric = keyframe.photometric if use_image else None
         if photometric is not None and frame.low_texture and cfg.static_appearance_tol > 0:
             photometric = drop_static_samples(photometric, frame.photo_image, cfg.static_appearance_tol)

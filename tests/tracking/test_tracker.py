@@ -258,8 +258,9 @@ def test_a_pose_whose_refinement_was_rejected_or_that_jumped_is_checked_against_
 
 def test_the_image_term_is_dropped_where_the_keyframe_geometry_is_complex(box_sequence):
     """``image_term_max_complexity``: on a textured frame whose photometric keyframe's geometric complexity
-    lies above the bar, the refinement is the geometry-only one (the keyframe without photometric samples);
-    below it, the image term stays and moves the pose."""
+    lies above the bar, while the last refinement's geometry saw every rotation, the refinement is the
+    geometry-only one (the keyframe without photometric samples); below the bar, or after a refinement
+    blind to a rotation (a symmetric object's spin), the image term stays and moves the pose."""
     from dataclasses import replace
 
     from gtr.geometry import make_pose, rotation_about
@@ -273,8 +274,9 @@ def test_the_image_term_is_dropped_where_the_keyframe_geometry_is_complex(box_se
     truth = seq.gt_pose(6) @ invert_pose(seq.gt_pose(0)) @ tracker.history[0]
     start = make_pose(rotation_about([0.0, 1.0, 0.0], np.radians(1.5)), np.zeros(3)) @ truth
 
-    def refined(bar: float, photometric: bool = True) -> np.ndarray:
+    def refined(bar: float, photometric: bool = True, blind: bool = False) -> np.ndarray:
         tracker.config = replace(TrackerConfig(), image_term_max_complexity=bar)
+        tracker._spin_blind = blind
         kept, keyframe.photometric = keyframe.photometric, keyframe.photometric if photometric else None
         frame = tracker._prepare(seq.rgb(6), seq.depth_m(6), seq.mask(6), 0)
         assert not frame.low_texture
@@ -286,8 +288,10 @@ def test_the_image_term_is_dropped_where_the_keyframe_geometry_is_complex(box_se
     geometry_only = refined(0.0, photometric=False)
     gated = refined(keyframe.geometric_complexity * 0.5)
     kept = refined(keyframe.geometric_complexity * 2.0)
+    blind = refined(keyframe.geometric_complexity * 0.5, blind=True)
     off = refined(0.0)
     np.testing.assert_allclose(gated, geometry_only, atol=1e-12)
     np.testing.assert_allclose(kept, off, atol=1e-12)
+    np.testing.assert_allclose(blind, off, atol=1e-12)
     assert not np.allclose(off, geometry_only, atol=1e-6)  # the image term did move it
     assert geodesic_deg(gated[:3, :3], truth[:3, :3]) < 0.5 and geodesic_deg(kept[:3, :3], truth[:3, :3]) < 0.5
