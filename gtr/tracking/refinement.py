@@ -53,8 +53,9 @@ class KeyframeRefinement:
         if frame.low_texture:
             use_image = cfg.image_term_low_texture
         else:
-            use_image = not frame.flags & FLAG_LOST and not (
-                0 < cfg.image_term_max_complexity < keyframe.geometric_complexity and not self._spin_blind)
+            geometry_holds = 0 < cfg.image_term_max_complexity < keyframe.geometric_complexity \
+                and not self._spin_blind
+            use_image = not frame.flags & FLAG_LOST and not geometry_holds
         photometric = keyframe.photometric if use_image else None
         if photometric is not None and frame.low_texture and cfg.static_appearance_tol > 0:
             photometric = drop_static_samples(photometric, frame.photo_image, cfg.static_appearance_tol)

@@ -277,13 +277,13 @@ def test_the_image_term_is_dropped_where_the_keyframe_geometry_is_complex(box_se
     def refined(bar: float, photometric: bool = True, blind: bool = False) -> np.ndarray:
         tracker.config = replace(TrackerConfig(), image_term_max_complexity=bar)
         tracker._spin_blind = blind
-        kept, keyframe.photometric = keyframe.photometric, keyframe.photometric if photometric else None
+        saved, keyframe.photometric = keyframe.photometric, keyframe.photometric if photometric else None
         frame = tracker._prepare(seq.rgb(6), seq.depth_m(6), seq.mask(6), 0)
         assert not frame.low_texture
         try:
             return tracker._refine(frame, start)
         finally:
-            keyframe.photometric = kept
+            keyframe.photometric = saved
 
     geometry_only = refined(0.0, photometric=False)
     gated = refined(keyframe.geometric_complexity * 0.5)
