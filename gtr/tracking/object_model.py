@@ -38,6 +38,25 @@ def frame_cloud(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray, voxel_m: f
     return cloud
 
 
+def denoised_depth(depth_m: np.ndarray, mask: np.ndarray, K: np.ndarray, sigma_m: float, range_m: float = 0.005
+                   ) -> np.ndarray:
+    """Depth (metres, 0 = invalid) under an edge-preserving bilateral filter ``sigma_m`` wide on the object
+    (converted to pixels at the masked median depth) and ``range_m`` in depth: invalid pixels and pixels
+    across a depth edge get no weight. ``sigma_m <= 0`` or an empty mask: a copy.
+
+    Per-pixel axial noise (about 1.3 mm at 0.5 m) is a large share of a 1 cm patch's smallest covariance
+    eigenvalue: on raw noisy depth every class measures 0.05–0.07 (noise free 0.004–0.02). Under a 1.6 mm
+    filter noise-free and noisy frames of the same object measure within about 20 % of each other.
+    """
+    depth = depth_m.astype(np.float32)
+    on_object = depth[mask & (depth > 0)]
+    if sigma_m <= 0 or on_object.size == 0:
+        return depth.copy()
+    sigma_px = float(sigma_m * K[0, 0] / np.median(on_object))
+    smoothed = cv2.bilateralFilter(depth, d=2 * int(np.ceil(2 * sigma_px)) + 1, sigmaColor=range_m, sigmaSpace=sigma_px)
+    return np.where(depth > 0, smoothed, 0.0).astype(np.float32)
+
+
 def geometric_complexity(cloud: o3d.geometry.PointCloud, radius_m: float, max_nn: int = 30) -> float:
     """Mean local curvature λ1/(λ1+λ2+λ3) (λ1 smallest covariance eigenvalue) over the cloud's points."""
     if len(cloud.points) < 10:

@@ -14,7 +14,8 @@ from gtr.lie import angle_about
 from gtr.results import FLAG_DENSE, FLAG_GS_REFINED, FLAG_GS_REJECTED, FLAG_ICP_REJECTED, FLAG_LOST, FLAG_SPIN_SCANNED
 from gtr.tracking.direct import (GeometricTarget, PhotometricTarget, align, blind_rotation_axis, drop_static_samples,
                                  spin_scan, unobservable_anchor)
-from gtr.tracking.object_model import ObjectModel, associate, frame_cloud, geometric_complexity, revolution_share
+from gtr.tracking.object_model import (ObjectModel, associate, denoised_depth, frame_cloud, geometric_complexity,
+                                      revolution_share)
 from gtr.tracking.print_image import mask_box, print_image, static_background
 from gtr.tracking.state import Keyframe, TrackedFrame
 
@@ -204,10 +205,15 @@ class KeyframeRefinement:
         return self.keyframes[-1]
 
     def _frame_complexity(self, frame: TrackedFrame) -> float:
-        """Geometric complexity (mean local curvature) of the frame's masked depth."""
+        """Geometric complexity (mean local curvature) of the frame's masked depth, measured on the depth under
+        a bilateral filter ``complexity_smoothing_m`` wide on the object (0: the raw depth, the paper's measure)."""
+        cfg = self.config
         if frame.cloud is None:
-            frame.cloud = frame_cloud(frame.depth_m, self.K, frame.mask, self.config.voxel_m)
-        return geometric_complexity(frame.cloud, self.config.complexity_radius_m)
+            frame.cloud = frame_cloud(frame.depth_m, self.K, frame.mask, cfg.voxel_m)
+        if cfg.complexity_smoothing_m <= 0:
+            return geometric_complexity(frame.cloud, cfg.complexity_radius_m)
+        smoothed = denoised_depth(frame.depth_m, frame.mask, self.K, cfg.complexity_smoothing_m)
+        return geometric_complexity(frame_cloud(smoothed, self.K, frame.mask, cfg.voxel_m), cfg.complexity_radius_m)
 
     def _refine_splat(self, frame: TrackedFrame, pose: np.ndarray) -> np.ndarray:
         """3DGS render-and-compare of a new keyframe against the earlier keyframes' Gaussians."""

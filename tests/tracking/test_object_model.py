@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from gtr.geometry import invert_pose, transform_points
-from gtr.tracking.object_model import ObjectModel, associate, frame_cloud, geometric_complexity, lift, view_cosines
+from gtr.tracking.object_model import (ObjectModel, associate, denoised_depth, frame_cloud, geometric_complexity, lift,
+                                      view_cosines)
 
 K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
 
@@ -49,6 +50,44 @@ def test_geometric_complexity_orders_box_below_dino(box_sequence, tmp_path):
     flat = geometric_complexity(frame_cloud(box_sequence.depth_m(0), box_sequence.K, box_sequence.mask(0), 0.003), 0.01)
     curved = geometric_complexity(frame_cloud(dino.depth_m(0), dino.K, dino.mask(0), 0.003), 0.01)
     assert 0 <= flat < curved < 1 / 3, (flat, curved)
+
+
+def test_geometric_complexity_on_denoised_depth_reads_the_shape_not_the_sensor_noise(tmp_path):
+    """On raw depth with sensor noise the box measures as curved as the dino (4-10x its noise-free value);
+    after the tracker's bilateral filter noisy and noise-free frames measure alike and the box stays below
+    the dino (320x240, where 1.6 mm is one pixel: the filter averages least)."""
+    from gtr.io.sequence import open_sequence
+    from gtr.synth.generate import SynthSpec, generate_sequence
+
+    raw, denoised = {}, {}
+    for name in ("box", "dino"):
+        for noise in ("none", "real"):
+            seq = open_sequence(generate_sequence(SynthSpec(object=name, frames=2, width=320, height=240,
+                                                            noise=noise), tmp_path / f"{name}_{noise}", progress=False))
+            depth, mask = seq.depth_m(0), seq.mask(0)
+            raw[name, noise] = geometric_complexity(frame_cloud(depth, seq.K, mask, 0.003), 0.01)
+            smoothed = denoised_depth(depth, mask, seq.K, 0.0016)
+            denoised[name, noise] = geometric_complexity(frame_cloud(smoothed, seq.K, mask, 0.003), 0.01)
+    assert raw["box", "real"] > max(3 * raw["box", "none"], raw["dino", "none"]), raw
+    for name in ("box", "dino"):
+        assert denoised[name, "none"] < denoised[name, "real"] < 1.8 * denoised[name, "none"], denoised
+    assert denoised["box", "real"] < denoised["dino", "none"], denoised
+
+
+def test_denoised_depth_keeps_depth_edges_and_holes():
+    rng = np.random.default_rng(3)
+    depth = np.full((120, 160), 0.5, np.float32)
+    depth[:, 80:] = 0.55                                    # a 5 cm step
+    depth[40:50, 20:30] = 0.0                               # a hole
+    noisy = (depth + rng.normal(scale=0.0013, size=depth.shape) * (depth > 0)).astype(np.float32)
+    mask = np.ones(depth.shape, bool)
+    out = denoised_depth(noisy, mask, K, 0.0016)            # 1 px at 0.5 m with fx = 300
+    assert (out[40:50, 20:30] == 0).all()
+    inner = np.s_[55:-5, 5:75], np.s_[55:-5, 85:-5]
+    for region, true in zip(inner, (0.5, 0.55)):
+        assert np.std(out[region] - true) < 0.6 * np.std(noisy[region] - true)
+    assert np.abs(out[:, 79] - 0.5).max() < 0.004 and np.abs(out[:, 80] - 0.55).max() < 0.004  # no bleed over the step
+    np.testing.assert_array_equal(denoised_depth(noisy, mask, K, 0.0), noisy)
 
 
 def _model_of(points: np.ndarray, normals: np.ndarray) -> ObjectModel:
