@@ -91,7 +91,7 @@ class TrackerConfig:
     complexity_radius_m: float = 0.01
     complexity_smoothing_m: float = 0.0016  # geometric complexity on the depth under a bilateral filter of this
                                             # width on the object (2 px at 0.5 m, 640x480; session 38: on raw
-                                            # noisy depth every class reads 0.05-0.07); 0 = the raw depth
+                                            # noisy depth every class's median is 0.05-0.07); 0 = raw depth
     relocalise_candidates: int = 4
     min_keyframe_pixels: int = 200          # a frame with less masked depth never becomes a keyframe
     min_object_pixels: int = 100            # a frame with less masked depth is absent (object out of view) ...

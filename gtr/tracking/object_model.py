@@ -45,8 +45,8 @@ def denoised_depth(depth_m: np.ndarray, mask: np.ndarray, K: np.ndarray, sigma_m
     across a depth edge get no weight. ``sigma_m <= 0`` or an empty mask: a copy.
 
     Per-pixel axial noise (about 1.3 mm at 0.5 m) is a large share of a 1 cm patch's smallest covariance
-    eigenvalue: on raw noisy depth every class measures 0.05–0.07 (noise free 0.004–0.02). Under a 1.6 mm
-    filter noise-free and noisy frames of the same object measure within about 20 % of each other.
+    eigenvalue: on raw noisy depth every class measures 0.05–0.07 (medians; noise free 0.006–0.017). Under a
+    1.6 mm filter noise-free and noisy frames of the same object measure within about 10 % (medians).
     """
     depth = depth_m.astype(np.float32)
     on_object = depth[mask & (depth > 0)]
