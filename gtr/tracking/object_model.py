@@ -48,10 +48,10 @@ def denoised_depth(depth_m: np.ndarray, mask: np.ndarray, K: np.ndarray, sigma_m
     eigenvalue: on raw noisy depth every class measures 0.05–0.07 (medians; noise free 0.006–0.017). Under a
     1.6 mm filter noise-free and noisy frames of the same object measure within about 10 % (medians).
     """
-    depth = depth_m.astype(np.float32)
+    depth = depth_m.astype(np.float32)  # a copy
     on_object = depth[mask & (depth > 0)]
     if sigma_m <= 0 or on_object.size == 0:
-        return depth.copy()
+        return depth
     sigma_px = float(sigma_m * K[0, 0] / np.median(on_object))
     smoothed = cv2.bilateralFilter(depth, d=2 * int(np.ceil(2 * sigma_px)) + 1, sigmaColor=range_m, sigmaSpace=sigma_px)
     return np.where(depth > 0, smoothed, 0.0).astype(np.float32)
