@@ -39,7 +39,7 @@ REFINE_KEYS = (
     "silhouette_tolerance_px", "silhouette_propagated", "geometric_sigma_m", "anchor_points_lost", "anchor_points",
     "lost_anchor",
     "lost_observable_ratio", "lost_observable_ratio_translation", "coast_window", "coast_break_deg",
-    "coast_break_max_hidden", "coast_rate_from_scans",
+    "coast_break_occluded", "coast_rate_from_scans",
     "refine_all_frames", "splat",
 )
 OWN_GROUPS = ("pgo", "spin")   # TrackerConfig fields that are config groups of their own

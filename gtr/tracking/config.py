@@ -116,8 +116,8 @@ class TrackerConfig:
     coast_window: int = 25                  # ... unobservable: poses whose mean motion lost frames coast on
     coast_break_deg: float = 1.5            # ... a geometric correction above this outside the blind direction
                                             #     (the motion changed) stops the blind coasting (0 = never) ...
-    coast_break_max_hidden: float = 0.5     # ... judged only on frames an occluder hides at most this share of
-                                            #     (a sliver's geometry says little about the motion; 1 = on all)
+    coast_break_occluded: bool = False      # ... judged on frames flagged occluded too (false: a sliver's
+                                            #     geometry says little about the motion; true before session 39)
     coast_rate_from_scans: bool = False     # ... a lost frame whose spin scan answered re-sets the coasting rate
                                             #     from the last coast_window poses, that frame included
     relocalise_max_deviation_deg: float = 15.0

@@ -63,7 +63,6 @@ class TrackedFrame:
     spin_blind: bool | None = None         # the refinement's geometry could not see some rotation (None: not refined)
     matches: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (kf px, kf depth m, frame px) used
     occluder: np.ndarray | None = None     # [H, W] bool: what lies in front of the object
-    hidden_share: float = 0.0              # share of the expected silhouette the occluder hides
     # (plain ICP from the motion prediction: (points, ob_in_cam) or None), once the pose checks computed it
     prediction_icp: tuple[tuple[np.ndarray, np.ndarray] | None] | None = None
 

@@ -109,7 +109,7 @@ class OnlineTracker(CorrespondenceTracking, Relocalisation, KeyframeRefinement, 
             predicted = self._reacquisition_start(depth_m, mask)
         # Appearance complexity (SIFT density in the mask) decides points or dense matching.
         frame = self._prepare(rgb, depth_m, mask, flags)
-        frame.occluder, frame.hidden_share = occlusion.occluder, occlusion.hidden_share
+        frame.occluder = occlusion.occluder
         last = self.keyframes[-1]
         if returning:  # its rotation is unknown: the keyframes, not the held pose, say where it is
             found = self._reacquire(frame, predicted)
@@ -210,8 +210,9 @@ class OnlineTracker(CorrespondenceTracking, Relocalisation, KeyframeRefinement, 
         the tracked frames before its streak (its blind rotation stops when the visible motion changed)."""
         lost = bool(frame.flags & FLAG_LOST)
         # a sliver left beside an occluder says little about how the object moved
-        if lost and self._coasting is not None and frame.hidden_share <= self.config.coast_break_max_hidden \
-                and 0 < self.config.coast_break_deg < observable_deg(pose @ invert_pose(predicted), frame.blind_axis):
+        judged = self.config.coast_break_occluded or not frame.flags & FLAG_OCCLUDED
+        if lost and judged and self._coasting is not None and \
+                0 < self.config.coast_break_deg < observable_deg(pose @ invert_pose(predicted), frame.blind_axis):
             self._coast_broken = True
         if returning:  # the motion before the absence says nothing about the motion after it
             self.history, self._absent_streak = [], False

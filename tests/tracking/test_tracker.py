@@ -7,7 +7,7 @@ import pytest
 
 from gtr.geometry import canonical_first_pose, geodesic_deg, invert_pose, is_rigid
 from gtr.metrics.pose import evaluate_poses
-from gtr.results import FLAG_COAST_STOPPED, FLAG_LOST, FLAG_MASK_PROPAGATED
+from gtr.results import FLAG_COAST_STOPPED, FLAG_LOST, FLAG_MASK_PROPAGATED, FLAG_OCCLUDED
 from gtr.tracking.tracker import OnlineTracker, TrackerConfig
 
 MODEL_POINTS = np.random.default_rng(0).uniform(-0.08, 0.08, (500, 3))
@@ -152,8 +152,7 @@ def test_a_scanned_lost_frame_resets_the_coasting_rate_and_a_restore_agrees():
         return make_pose(rotation_about([0, 1, 0], np.radians(deg)), np.array([0.0, 0.0, 0.5]))
 
     def frame(flags):
-        return SimpleNamespace(flags=flags, blind_axis=np.array([0.0, 1.0, 0.0]), depth_m=None, mask=None,
-                               hidden_share=0.0)
+        return SimpleNamespace(flags=flags, blind_axis=np.array([0.0, 1.0, 0.0]), depth_m=None, mask=None)
 
     angles = [0.0, 1.0, 2.0, 3.0, 4.0, 20.0, 24.0]   # frames 2-6 lost, frame 5 scanned (20° = 5 x 4°)
     for from_scans, expected in ((True, 4.0), (False, 1.0)):
@@ -172,25 +171,26 @@ def test_a_scanned_lost_frame_resets_the_coasting_rate_and_a_restore_agrees():
 
 def test_a_correction_on_a_mostly_hidden_lost_frame_does_not_stop_the_coasting():
     """A lost frame whose geometric correction tilts it 3° off the prediction stops the blind coasting (the
-    motion changed), unless an occluder hides more than ``coast_break_max_hidden`` of it: then the sliver
-    left in view is no evidence, and the spin coasts on at the 4°/frame of the frames before."""
+    motion changed), unless the frame is flagged occluded (an occluder hides more than ``occluded_share`` of
+    it) and ``coast_break_occluded`` is off: then the sliver left in view is no evidence, and the spin coasts
+    on at the 4°/frame of the frames before."""
     from types import SimpleNamespace
 
     from gtr.geometry import make_pose, rotation_about
 
     K = np.diag([500.0, 500.0, 1.0])
     spin = [make_pose(rotation_about([0, 1, 0], np.radians(4.0 * i)), np.array([0.0, 0.0, 0.5])) for i in range(10)]
-    for hidden, limit, coasts in ((0.8, 0.5, True), (0.3, 0.5, False), (0.8, 1.0, False)):
-        tracker = OnlineTracker(K, TrackerConfig(coast_break_deg=1.5, coast_break_max_hidden=limit))
+    for occluded, judged, coasts in ((True, False, True), (False, False, False), (True, True, False)):
+        tracker = OnlineTracker(K, TrackerConfig(coast_break_deg=1.5, coast_break_occluded=judged))
         tracker.history = list(spin)
         for _ in range(2):  # two lost frames: the first starts the coasting, the second is corrected
             predicted = tracker.predict()
             tilted = make_pose(rotation_about([1, 0, 0], np.radians(3.0)), np.zeros(3)) @ predicted
-            frame = SimpleNamespace(flags=FLAG_LOST, blind_axis=np.array([0.0, 1.0, 0.0]), depth_m=None,
-                                    mask=None, hidden_share=hidden)
+            frame = SimpleNamespace(flags=FLAG_LOST | (FLAG_OCCLUDED if occluded else 0),
+                                    blind_axis=np.array([0.0, 1.0, 0.0]), depth_m=None, mask=None)
             tracker._update_motion(frame, tilted if tracker._coasting is not None else predicted, predicted, False)
         step = geodesic_deg(tracker.predict()[:3, :3], tracker.history[-1][:3, :3])
-        assert (abs(step - 4.0) < 1e-3) if coasts else (step < 1e-3), (hidden, limit, step)
+        assert (abs(step - 4.0) < 1e-3) if coasts else (step < 1e-3), (occluded, judged, step)
         assert bool(frame.flags & FLAG_COAST_STOPPED) != coasts
 
 
