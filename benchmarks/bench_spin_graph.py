@@ -1,7 +1,7 @@
 """Benchmark: the offline spin graph alone, two settings on the same tracks (issue 15).
 
     .venv/bin/python benchmarks/bench_spin_graph.py --seeds 1000-1011 [--objects can,bottle,spray] \
-        [--noise none,real] [--family stripes,...] [--base spin.band_pass_pairs=false] [--new ""] \
+        [--noise none,real] [--occluder none,hand] [--family stripes,...] [--base spin.band_pass_pairs=false] [--new ""] \
         [--out runs/spin_graph]
 
 Each randomised sequence (``synth.variety=random``, 120 frames; generated once under OUT/data) is tracked
@@ -41,16 +41,16 @@ from workflows.heldout import _reexpress, composed_config, track_sequence  # noq
 from bench_same_poses import parse_seeds  # noqa: E402  (this script's folder is on sys.path)
 
 
-def _tracked(obj: str, noise: str, seed: int, out: Path) -> dict:
-    """The ``spin=off`` track of one sequence, from OUT/tracks or tracked now."""
-    name = f"{obj}_{noise}_s{seed}"
+def _tracked(obj: str, noise: str, seed: int, out: Path, occluder: str = "none") -> dict:
+    """The ``spin=off`` track of one sequence (``occluder``: none or hand), from OUT/tracks or tracked now."""
+    name = f"{obj}_{noise}_s{seed}" if occluder == "none" else f"{obj}_{noise}_{occluder}_s{seed}"
     cached = out / "tracks" / f"{name}.pkl"
     if cached.is_file():
         return pickle.loads(cached.read_bytes())
     data = out / "data" / name
     if not (data / "synth.json").is_file():
-        generate_sequence(SynthSpec(object=obj, frames=120, noise=noise, seed=seed, variety="random"), str(data),
-                          progress=False)
+        generate_sequence(SynthSpec(object=obj, frames=120, noise=noise, seed=seed, variety="random",
+                                    occluder=occluder), str(data), progress=False)
     track = track_sequence(open_sequence(str(data)), composed_config(["spin=off"]))
     track["data"] = str(data)
     cached.parent.mkdir(parents=True, exist_ok=True)
@@ -63,10 +63,12 @@ def _graph(track: dict, overrides: list[str]) -> tuple[float, str, float]:
     config = composed_config(overrides)
     seq = open_sequence(track["data"], check_images=False)
     poses, flags, keyframes, masks = list(track["poses"]), track["flags"], track["keyframes"], track["masks"]
+    occluders = track.get("occluders", {})   # tracks cached before the occluder was kept have none
     start = time.perf_counter()
     found = optimise_spin_over(
         keyframes, [spin_unmeasured(int(flags[i]), config.spin) for i in keyframes],
-        lambda i, low: spin_view(i, seq.rgb(i), seq.depth_m(i), masks[i], poses[i], low), seq.K, config.spin)
+        lambda i, low: spin_view(i, seq.rgb(i), seq.depth_m(i), masks[i], poses[i], low, occluders.get(i)),
+        seq.K, config.spin)
     seconds = time.perf_counter() - start
     if found.poses:
         poses = _reexpress(poses, keyframes, found.poses)
@@ -85,6 +87,7 @@ def main() -> None:
     parser.add_argument("--seeds", default="1000-1011")
     parser.add_argument("--objects", default="can,bottle,spray")
     parser.add_argument("--noise", default="none,real")
+    parser.add_argument("--occluder", default="none", help="none, hand or none,hand")
     parser.add_argument("--family", default="", help="only prints of these families (comma list; default: all)")
     parser.add_argument("--base", default="spin.band_pass_pairs=false", help="overrides of the base setting")
     parser.add_argument("--new", default="", help="overrides of the new setting (default: the defaults)")
@@ -95,17 +98,18 @@ def main() -> None:
     families = set(args.family.split(",")) - {""}
     print("| sequence | print | tracker R° | base R° | new R° | new graph |\n|---|---|---|---|---|---|", flush=True)
     for seed in parse_seeds(args.seeds):
-        for noise in args.noise.split(","):
+        for noise, occluder in [(n, o) for n in args.noise.split(",") for o in args.occluder.split(",")]:
             for obj in args.objects.split(","):
                 family = random_print_family(obj, seed)
                 if families and family not in families:
                     continue
-                track = _tracked(obj, noise, seed, args.out)
+                track = _tracked(obj, noise, seed, args.out, occluder)
                 tracker = _rotation_error(list(track["poses"]), open_sequence(track["data"], check_images=False))
                 r_base, _, _ = _graph(track, base)
                 r_new, used, _ = _graph(track, new)
-                rows.append((obj, noise, r_base, r_new))
-                print(f"| {obj}_{noise}_s{seed} | {family} | {tracker:.2f} | {r_base:.2f} | {r_new:.2f} | {used} |",
+                label = noise if occluder == "none" else f"{noise}, {occluder}"
+                rows.append((obj, label, r_base, r_new))
+                print(f"| {Path(track['data']).name} | {family} | {tracker:.2f} | {r_base:.2f} | {r_new:.2f} | {used} |",
                       flush=True)
     groups = defaultdict(list)
     for obj, noise, r_base, r_new in rows:

@@ -22,7 +22,7 @@ to their keyframe. Degrees, metres; poses are object-in-camera 4x4 (OpenCV camer
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import cv2
@@ -35,8 +35,8 @@ from gtr.tracking.direct import GeometricTarget, blind_rotation_axis
 from gtr.tracking.object_model import ObjectModel, frame_cloud
 from gtr.pgo.spin_config import SpinGraphConfig, SpinView
 from gtr.pgo.spin_axis import MANTLE_XTOL, axis_fit, refine_axis, spin_about, wrap_deg
-from gtr.pgo.spin_strips import (Strip, StripFrame, remove_static_template, shape_strips, strip_frame,
-                                 unwrapped_strips)
+from gtr.pgo.spin_strips import (Strip, StripFrame, beside_occluder, remove_static_template, shape_strips,
+                                 strip_frame, unwrapped_strips)
 from gtr.pgo.spin_solve import solve_corrections
 from gtr.results import FLAG_LOST, FLAG_LOW_TEXTURE
 
@@ -45,9 +45,10 @@ _Mantle = tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None
 
 
 def spin_view(index: int, rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray, ob_in_cam: np.ndarray,
-              low_texture: bool) -> SpinView:
-    """A keyframe from its stored RGB [H, W, 3] uint8."""
-    return SpinView(index, cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), depth_m, mask.astype(bool), ob_in_cam, low_texture)
+              low_texture: bool, occluder: np.ndarray | None = None) -> SpinView:
+    """A keyframe from its stored RGB [H, W, 3] uint8 (and the tracker's occluder mask, if any)."""
+    return SpinView(index, cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), depth_m, mask.astype(bool), ob_in_cam, low_texture,
+                    None if occluder is None or not occluder.any() else occluder.astype(bool))
 
 
 @dataclass
@@ -65,7 +66,8 @@ class SpinGraphResult:
                                           # the spin was declined)
     rows_left_out: int = 0                # strip rows (heights) off the surface of revolution the result did not use
     strips: str = "print"                 # what the pairs were measured on: "print", "shape" (the print strips
-                                          # declined) or "band-passed print" (both declined)
+                                          # declined), "band-passed print" (both declined) or "print clear of
+                                          # the occluder" (all three declined; ``occluder_clearance_px``)
 
     @property
     def max_correction_deg(self) -> float:
@@ -227,8 +229,7 @@ def aligned_to_own_axes(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np
             continue
         centre = pose[:3, :3] @ point + pose[:3, 3]
         moved = make_pose(Rotation.from_rotvec(turn).as_matrix(), centre)
-        out.append(SpinView(view.index, view.gray, view.depth_m, view.mask,
-                            moved @ make_pose(np.eye(3), -centre) @ pose, view.low_texture))
+        out.append(replace(view, ob_in_cam=moved @ make_pose(np.eye(3), -centre) @ pose))
     return out
 
 
@@ -257,25 +258,35 @@ def _spin_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndarr
         if not band.declined:
             band.strips = "band-passed print"
             return band
+    clearance = config.occluder_clearance_px
+    if result.declined and clearance > 0 and any(beside_occluder(v, clearance) for v in views):
+        # Where the graph disagrees with itself and a hand lay beside some keyframes: the print strips again
+        # without those keyframes, under the same gates (their spin then follows the constant-rate prior).
+        clear = _print_corrections(views, K, axis, about, off_axis, frame, config, clearance_px=clearance)
+        if not clear.declined:
+            clear.strips = "print clear of the occluder"
+            return clear
     return result
 
 
 def _print_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndarray, np.ndarray],
                        about: np.ndarray, off_axis: np.ndarray, frame: StripFrame | None, config: SpinGraphConfig,
-                       band_pass: bool = False) -> SpinGraphResult:
+                       band_pass: bool = False, clearance_px: int = 0) -> SpinGraphResult:
     """The graph on the print strips: on the rows where the object is a surface of revolution
     (``max_row_off_profile``); where that declines and rows were left out, again on every row (what a few
     off-profile rows read is better than nothing: noisy development spray s1003, 102° tracked, needs its
     nozzle rows to find pairs at all). ``band_pass``: the strips band-passed in angle
-    (:func:`gtr.pgo.spin_strips.band_passed`)."""
+    (:func:`gtr.pgo.spin_strips.band_passed`); ``clearance_px``: no strip from a keyframe that close to its
+    occluder (:func:`gtr.pgo.spin_strips.beside_occluder`)."""
     result = None
     if config.max_row_off_profile < 1:
         strips, left_out = unwrapped_strips(views, K, axis, off_axis, config, frame, revolved_only=True,
-                                            band_pass=band_pass)
+                                            band_pass=band_pass, clearance_px=clearance_px)
         result = _corrections_from(views, strips, about, off_axis, axis, config)
         result.rows_left_out = left_out
     if result is None or (result.declined and result.rows_left_out):
-        strips, _ = unwrapped_strips(views, K, axis, off_axis, config, frame, band_pass=band_pass)
+        strips, _ = unwrapped_strips(views, K, axis, off_axis, config, frame, band_pass=band_pass,
+                                     clearance_px=clearance_px)
         result = _corrections_from(views, strips, about, off_axis, axis, config)
     return result
 

@@ -61,11 +61,13 @@ def strip_frame(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray
 
 def unwrapped_strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
                      off_axis: np.ndarray, config: SpinGraphConfig, frame: StripFrame | None,
-                     revolved_only: bool = False, band_pass: bool = False) -> tuple[list[Strip | None], int]:
+                     revolved_only: bool = False, band_pass: bool = False, clearance_px: int = 0
+                     ) -> tuple[list[Strip | None], int]:
     """Every keyframe's unwrapped print strip (None where it has none) in ``frame`` (:func:`strip_frame`)
     and how many height rows were left out as off the surface of revolution (``revolved_only``:
     :func:`_revolved_rows`; each keyframe's axis offset is then re-fitted on those rows alone, as a nozzle
-    pulls it by millimetres). ``band_pass``: each strip row band-passed in angle (:func:`band_passed`)."""
+    pulls it by millimetres). ``band_pass``: each strip row band-passed in angle (:func:`band_passed`);
+    ``clearance_px``: None for a keyframe whose mask comes that close to its occluder (:func:`beside_occluder`)."""
     if frame is None:
         return [None] * len(views), 0
     direction = axis_obj[0]
@@ -80,6 +82,9 @@ def unwrapped_strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.nd
                       for view, (cam, _), point_k in zip(views, seen, points)]
     strips: list[Strip | None] = []
     for k, view in enumerate(views):
+        if beside_occluder(view, clearance_px):
+            strips.append(None)
+            continue
         printed = _print_image(views, k, K, points, off_axis[k], config)
         if printed is None:
             strips.append(None)
@@ -280,6 +285,18 @@ def remove_static_template(strips: list[Strip | None], measured: list[int], abou
     for k, sh in zip(measured, shifts):
         strip = strips[k]
         strip.values = np.where(strip.valid > 0, strip.values - np.roll(template, -sh, axis=1), 0.0).astype(np.float32)
+
+
+def beside_occluder(view: SpinView, clearance_px: int) -> bool:
+    """Whether ``view``'s mask comes within ``clearance_px`` of its occluder (never with 0 or no occluder).
+    The print beside a hand reads its motion, not the object's: development can s1000 behind the hand, near
+    pairs 95 % consistent (graph declined, 57.6°); with the 71 of 93 keyframes within 10 px of the true hand
+    mask left out, 100 % and 0.34°."""
+    if clearance_px <= 0 or view.occluder is None:
+        return False
+    size = 2 * clearance_px + 1
+    near = cv2.dilate(view.occluder.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
+    return bool(np.any(near & view.mask))
 
 
 def masked_points(view: SpinView, K: np.ndarray, erode_px: int) -> tuple[np.ndarray, np.ndarray]:

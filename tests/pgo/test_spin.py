@@ -477,3 +477,46 @@ def test_band_passed_keeps_a_logos_edges_and_drops_a_facet_ripple_and_smooth_sha
     edge = np.gradient(kept)
     assert abs(int(np.argmin(edge)) - 150) <= 1 and abs(int(np.argmax(edge)) - 170) <= 1
     assert np.all(kept[~valid] == 0.0)
+
+
+def _beside_a_hand(view: SpinView) -> SpinView:
+    """``view`` with an occluder blob 4 px right of its mask (what the tracker finds in front of the object)."""
+    ys, xs = np.nonzero(view.mask)
+    occluder = np.zeros_like(view.mask)
+    row = int(np.median(ys))
+    occluder[row - 10:row + 10, xs.max() + 4:xs.max() + 24] = True
+    return SpinView(view.index, view.gray, view.depth_m, view.mask, view.ob_in_cam, occluder=occluder)
+
+
+def test_where_the_keyframes_beside_a_hand_contradict_the_rest_the_graph_runs_again_without_them(
+        can_views, monkeypatch):
+    """Development can s1000 behind the hand: the pairs of the keyframes beside the hand read its motion
+    and the graph declined (near pairs 95 % consistent, 57.6°). With ``occluder_clearance_px`` it runs again
+    on the print strips of the keyframes clear of the occluder; those beside it follow the constant-rate
+    prior. Here the pairs of a third of the keyframes (a hand's sweep) read 20° off."""
+    import gtr.pgo.spin as spin
+
+    views, seq = can_views
+    truth = [v.ob_in_cam.copy() for v in views]
+    axis = symmetry_axis(views, seq.K, ON)
+    swept = set(range(16, 32))
+    drifted = [_beside_a_hand(v) if v.index in swept else v for v in _turned(views, axis, 0.4)]
+    measure = spin._pair_measurements
+
+    def read_the_hand(strips, measured, *args, **kwargs):
+        pairs = measure(strips, measured, *args, **kwargs)
+        return [(i, j, d + 20.0 if {i, j} & swept else d, w) for i, j, d, w in pairs]   # positions = frames
+
+    monkeypatch.setattr(spin, "_pair_measurements", read_the_hand)
+    declined = optimise_spin(drifted, seq.K, ON)
+    assert declined.poses == {} and declined.declined.endswith("consistent"), declined.declined
+    result = optimise_spin(drifted, seq.K, SpinGraphConfig(enabled=True, occluder_clearance_px=10))
+    assert result.declined == "" and result.strips == "print clear of the occluder", result.declined
+    assert result.measured == len(views) - len(swept)
+    after = _spin_errors(_corrected(drifted, result), truth, axis)
+    before = _spin_errors(drifted, truth, axis)
+    assert np.median(after) < 4.0 and after.max() < 6.0 and before.max() > 18.0, (np.median(after), after.max())
+    # Nothing beside an occluder: the setting changes nothing.
+    monkeypatch.undo()
+    assert optimise_spin(_turned(views, axis, 0.4), seq.K, SpinGraphConfig(enabled=True, occluder_clearance_px=10)
+                         ).corrections_deg == optimise_spin(_turned(views, axis, 0.4), seq.K, ON).corrections_deg
