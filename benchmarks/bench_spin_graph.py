@@ -63,12 +63,10 @@ def _graph(track: dict, overrides: list[str]) -> tuple[float, str, float]:
     config = composed_config(overrides)
     seq = open_sequence(track["data"], check_images=False)
     poses, flags, keyframes, masks = list(track["poses"]), track["flags"], track["keyframes"], track["masks"]
-    occluders = track.get("occluders", {})   # tracks cached before the occluder was kept have none
     start = time.perf_counter()
     found = optimise_spin_over(
         keyframes, [spin_unmeasured(int(flags[i]), config.spin) for i in keyframes],
-        lambda i, low: spin_view(i, seq.rgb(i), seq.depth_m(i), masks[i], poses[i], low, occluders.get(i)),
-        seq.K, config.spin)
+        lambda i, low: spin_view(i, seq.rgb(i), seq.depth_m(i), masks[i], poses[i], low), seq.K, config.spin)
     seconds = time.perf_counter() - start
     if found.poses:
         poses = _reexpress(poses, keyframes, found.poses)

@@ -121,12 +121,11 @@ def sweep_configs(sweeps: list[str]) -> list[tuple[str, list[str]]]:
 
 def track_sequence(seq: Sequence, config: TrackerConfig, first_mask_only: bool = False,
                    first_mask: np.ndarray | None = None) -> dict:
-    """Run the online tracker over ``seq``; poses [N, 4, 4], flags, keyframes, masks used, the keyframes'
-    occluder masks (by frame index), frames/s.
+    """Run the online tracker over ``seq``; poses [N, 4, 4], flags, keyframes, masks used, frames/s.
     ``first_mask_only``: the tracker gets frame 0's mask only and propagates the others; ``first_mask``:
     frame 0's mask instead of the sequence's (e.g. one made from a prompt)."""
     tracker = OnlineTracker(seq.K, config)
-    poses, flags, keyframes, masks, confidence, occluders = [], [], [], [], [], {}
+    poses, flags, keyframes, masks, confidence = [], [], [], [], []
     start = time.perf_counter()
     for i in range(len(seq)):
         given = seq.mask(i) if i == 0 or not first_mask_only else None
@@ -139,7 +138,6 @@ def track_sequence(seq: Sequence, config: TrackerConfig, first_mask_only: bool =
         confidence.append(result.confidence)
         if result.keyframe:
             keyframes.append(i)
-            occluders[i] = result.occluder
         if result.corrected_keyframes:  # a loop closed: re-express earlier frames on their keyframes
             poses = _reexpress(poses, keyframes, result.corrected_keyframes)
     corrected = tracker.finish()
@@ -147,13 +145,12 @@ def track_sequence(seq: Sequence, config: TrackerConfig, first_mask_only: bool =
         poses = _reexpress(poses, keyframes, corrected)
     found = optimise_spin_over(  # the offline spin graph, as the tracking actor runs it after the last frame
         keyframes, [spin_unmeasured(flags[i], config.spin) for i in keyframes],
-        lambda i, low: spin_view(i, seq.rgb(i), seq.depth_m(i), masks[i], poses[i], low, occluders.get(i)),
-        seq.K, config.spin)
+        lambda i, low: spin_view(i, seq.rgb(i), seq.depth_m(i), masks[i], poses[i], low), seq.K, config.spin)
     if found.poses:
         poses = _reexpress(poses, keyframes, found.poses)
     seconds = time.perf_counter() - start
     return {"poses": np.stack(poses), "flags": np.asarray(flags), "keyframes": keyframes, "masks": masks,
-            "confidence": np.asarray(confidence), "occluders": occluders, "fps": len(seq) / seconds}
+            "confidence": np.asarray(confidence), "fps": len(seq) / seconds}
 
 
 def _reexpress(poses: list[np.ndarray], keyframes: list[int], corrected: dict[int, np.ndarray]) -> list[np.ndarray]:

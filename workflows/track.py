@@ -91,8 +91,7 @@ def correct_spin_offline(store: RunStore, config: TrackerConfig) -> dict:
     keyframes = [i for i in range(store.n_frames) if results[i].keyframe]
     found = optimise_spin_over(
         keyframes, [spin_unmeasured(results[i].flags, config.spin) for i in keyframes],
-        lambda i, low: spin_view(i, store.rgb(i), store.depth_m(i), results[i].mask, results[i].ob_in_cam, low,
-                                 results[i].occluder),
+        lambda i, low: spin_view(i, store.rgb(i), store.depth_m(i), results[i].mask, results[i].ob_in_cam, low),
         store.K, config.spin)
     if found.poses:
         _move_keyframes(store, found.poses, keep=(OFFLINE_PGO_STAGE, SPIN_GRAPH_STAGE))

@@ -22,7 +22,7 @@ to their keyframe. Degrees, metres; poses are object-in-camera 4x4 (OpenCV camer
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Callable
 
 import cv2
@@ -35,8 +35,8 @@ from gtr.tracking.direct import GeometricTarget, blind_rotation_axis
 from gtr.tracking.object_model import ObjectModel, frame_cloud
 from gtr.pgo.spin_config import SpinGraphConfig, SpinView
 from gtr.pgo.spin_axis import MANTLE_XTOL, axis_fit, refine_axis, spin_about, wrap_deg
-from gtr.pgo.spin_strips import (Strip, StripFrame, beside_occluder, remove_static_template, shape_strips,
-                                 strip_frame, unwrapped_strips)
+from gtr.pgo.spin_strips import (Strip, StripFrame, remove_static_template, shape_strips, strip_frame,
+                                 unwrapped_strips)
 from gtr.pgo.spin_solve import solve_corrections
 from gtr.results import FLAG_LOST, FLAG_LOW_TEXTURE
 
@@ -45,10 +45,9 @@ _Mantle = tuple[np.ndarray, tuple[np.ndarray, np.ndarray]] | None
 
 
 def spin_view(index: int, rgb: np.ndarray, depth_m: np.ndarray, mask: np.ndarray, ob_in_cam: np.ndarray,
-              low_texture: bool, occluder: np.ndarray | None = None) -> SpinView:
-    """A keyframe from its stored RGB [H, W, 3] uint8 (and the tracker's occluder mask, if any)."""
-    return SpinView(index, cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), depth_m, mask.astype(bool), ob_in_cam, low_texture,
-                    None if occluder is None or not occluder.any() else occluder.astype(bool))
+              low_texture: bool) -> SpinView:
+    """A keyframe from its stored RGB [H, W, 3] uint8."""
+    return SpinView(index, cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), depth_m, mask.astype(bool), ob_in_cam, low_texture)
 
 
 @dataclass
@@ -66,8 +65,8 @@ class SpinGraphResult:
                                           # the spin was declined)
     rows_left_out: int = 0                # strip rows (heights) off the surface of revolution the result did not use
     strips: str = "print"                 # what the pairs were measured on: "print", "shape" (the print strips
-                                          # declined), "band-passed print" (both declined) or "print clear of
-                                          # the occluder" (all three declined; ``occluder_clearance_px``)
+                                          # declined), "band-passed print" (both declined), or either print
+                                          # ", slivers left out" (all three declined; ``min_strip_share``)
 
     @property
     def max_correction_deg(self) -> float:
@@ -229,7 +228,8 @@ def aligned_to_own_axes(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np
             continue
         centre = pose[:3, :3] @ point + pose[:3, 3]
         moved = make_pose(Rotation.from_rotvec(turn).as_matrix(), centre)
-        out.append(replace(view, ob_in_cam=moved @ make_pose(np.eye(3), -centre) @ pose))
+        out.append(SpinView(view.index, view.gray, view.depth_m, view.mask,
+                            moved @ make_pose(np.eye(3), -centre) @ pose, view.low_texture))
     return out
 
 
@@ -258,35 +258,38 @@ def _spin_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndarr
         if not band.declined:
             band.strips = "band-passed print"
             return band
-    clearance = config.occluder_clearance_px
-    if result.declined and clearance > 0 and any(beside_occluder(v, clearance) for v in views):
-        # Where the graph disagrees with itself and a hand lay beside some keyframes: the print strips again
-        # without those keyframes, under the same gates (their spin then follows the constant-rate prior).
-        clear = _print_corrections(views, K, axis, about, off_axis, frame, config, clearance_px=clearance)
-        if not clear.declined:
-            clear.strips = "print clear of the occluder"
-            return clear
+    if result.declined and config.min_strip_share > 0:
+        # Slivers (a hand in front hides most of the object) read wrong pairs: the print strips, then the
+        # band-passed ones, again without them, under the same gates and a stricter coverage (the keyframes
+        # left out follow the rate prior: development can s1001 behind the hand, 14 strips left spanning 73 %
+        # of the turn, 16.5 -> 19.5°; the seven it helped spanned 82-99 %).
+        for band_pass, name in ((False, "print"), (True, "band-passed print"))[:1 + config.band_pass_pairs]:
+            whole = _print_corrections(views, K, axis, about, off_axis, frame, config, band_pass=band_pass,
+                                       min_share=config.min_strip_share)
+            if not whole.declined and whole.coverage >= config.sliver_retry_coverage:
+                whole.strips = f"{name}, slivers left out"
+                return whole
     return result
 
 
 def _print_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndarray, np.ndarray],
                        about: np.ndarray, off_axis: np.ndarray, frame: StripFrame | None, config: SpinGraphConfig,
-                       band_pass: bool = False, clearance_px: int = 0) -> SpinGraphResult:
+                       band_pass: bool = False, min_share: float = 0.0) -> SpinGraphResult:
     """The graph on the print strips: on the rows where the object is a surface of revolution
     (``max_row_off_profile``); where that declines and rows were left out, again on every row (what a few
     off-profile rows read is better than nothing: noisy development spray s1003, 102° tracked, needs its
     nozzle rows to find pairs at all). ``band_pass``: the strips band-passed in angle
-    (:func:`gtr.pgo.spin_strips.band_passed`); ``clearance_px``: no strip from a keyframe that close to its
-    occluder (:func:`gtr.pgo.spin_strips.beside_occluder`)."""
+    (:func:`gtr.pgo.spin_strips.band_passed`); ``min_share``: strips with fewer bins than that share of the
+    keyframes' 90th percentile left out (:func:`gtr.pgo.spin_strips.unwrapped_strips`)."""
     result = None
     if config.max_row_off_profile < 1:
         strips, left_out = unwrapped_strips(views, K, axis, off_axis, config, frame, revolved_only=True,
-                                            band_pass=band_pass, clearance_px=clearance_px)
+                                            band_pass=band_pass, min_share=min_share)
         result = _corrections_from(views, strips, about, off_axis, axis, config)
         result.rows_left_out = left_out
     if result is None or (result.declined and result.rows_left_out):
         strips, _ = unwrapped_strips(views, K, axis, off_axis, config, frame, band_pass=band_pass,
-                                     clearance_px=clearance_px)
+                                     min_share=min_share)
         result = _corrections_from(views, strips, about, off_axis, axis, config)
     return result
 

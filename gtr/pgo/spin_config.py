@@ -41,10 +41,11 @@ class SpinGraphConfig:
     still_off_axis_deg: float = 0.3   # a step this little off the axis is a possible spin whatever its turn
     background_views: int = 24        # static shading: median of up to this many pure-spin partners
     min_background_views: int = 6
-    occluder_clearance_px: int = 0    # where every kind of strip declines: the print strips again without the
-                                      # keyframes whose mask comes this close to what the tracker found in front
-                                      # of the object (a hand) (0: no second try)
     sigma_px: float = 2.0             # local normalisation of the print image
+    min_strip_share: float = 0.5      # where every kind of strip declines: the print strips again without those
+                                      # with fewer bins than this share of the keyframes' 90th percentile
+                                      # (slivers a hand leaves; 0: no second try) ...
+    sliver_retry_coverage: float = 0.8  # ... kept where its pairs span at least this share of the turn
     min_overlap: float = 0.3          # a pair's strips overlap in this share of the smaller one's bins at the peak
     min_ncc: float = 0.35             # the correlation peak ...
     min_margin: float = 0.08          # ... beats every other local maximum more than ``exclusion_deg`` away by this
@@ -97,8 +98,7 @@ class SpinGraphConfig:
 @dataclass
 class SpinView:
     """One keyframe as the spin graph reads it: frame index, grey [H, W] uint8, depth [H, W] metres,
-    mask [H, W] bool, estimated object-in-camera pose, and what the tracker found in front of the object
-    (occluder [H, W] bool, None where nothing)."""
+    mask [H, W] bool, estimated object-in-camera pose."""
 
     index: int
     gray: np.ndarray
@@ -106,4 +106,3 @@ class SpinView:
     mask: np.ndarray
     ob_in_cam: np.ndarray
     low_texture: bool = True
-    occluder: np.ndarray | None = None

@@ -61,13 +61,15 @@ def strip_frame(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray
 
 def unwrapped_strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
                      off_axis: np.ndarray, config: SpinGraphConfig, frame: StripFrame | None,
-                     revolved_only: bool = False, band_pass: bool = False, clearance_px: int = 0
+                     revolved_only: bool = False, band_pass: bool = False, min_share: float = 0.0
                      ) -> tuple[list[Strip | None], int]:
     """Every keyframe's unwrapped print strip (None where it has none) in ``frame`` (:func:`strip_frame`)
     and how many height rows were left out as off the surface of revolution (``revolved_only``:
     :func:`_revolved_rows`; each keyframe's axis offset is then re-fitted on those rows alone, as a nozzle
-    pulls it by millimetres). ``band_pass``: each strip row band-passed in angle (:func:`band_passed`);
-    ``clearance_px``: None for a keyframe whose mask comes that close to its occluder (:func:`beside_occluder`)."""
+    pulls it by millimetres). ``band_pass``: each strip row band-passed in angle (:func:`band_passed`).
+    ``min_share``: a strip with fewer valid bins than this share of the strips' 90th percentile is None (where
+    a hand hides most of a can, development can s1000: 1–17 % of the bins against 21–25 %, and at the true
+    poses 95 % of the near pairs consistent, 100 % without them)."""
     if frame is None:
         return [None] * len(views), 0
     direction = axis_obj[0]
@@ -82,9 +84,6 @@ def unwrapped_strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.nd
                       for view, (cam, _), point_k in zip(views, seen, points)]
     strips: list[Strip | None] = []
     for k, view in enumerate(views):
-        if beside_occluder(view, clearance_px):
-            strips.append(None)
-            continue
         printed = _print_image(views, k, K, points, off_axis[k], config)
         if printed is None:
             strips.append(None)
@@ -120,6 +119,10 @@ def unwrapped_strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.nd
         row_mean = mean.sum(1, keepdims=True) / np.maximum(valid.sum(1, keepdims=True), 1)
         values = np.where(valid, mean - row_mean, 0.0)  # a band running round the axis says nothing
         strips.append(Strip(values.astype(np.float32), valid.astype(np.float32)))
+    if min_share > 0:
+        sizes = [float(strip.valid.sum()) for strip in strips if strip is not None]
+        floor = max(min_share * float(np.percentile(sizes, 90)), 1.0) if sizes else 0.0
+        strips = [strip if strip is None or float(strip.valid.sum()) >= floor else None for strip in strips]
     return strips, int(np.count_nonzero(~revolved))
 
 
@@ -285,18 +288,6 @@ def remove_static_template(strips: list[Strip | None], measured: list[int], abou
     for k, sh in zip(measured, shifts):
         strip = strips[k]
         strip.values = np.where(strip.valid > 0, strip.values - np.roll(template, -sh, axis=1), 0.0).astype(np.float32)
-
-
-def beside_occluder(view: SpinView, clearance_px: int) -> bool:
-    """Whether ``view``'s mask comes within ``clearance_px`` of its occluder (never with 0 or no occluder).
-    The print beside a hand reads its motion, not the object's: development can s1000 behind the hand, near
-    pairs 95 % consistent (graph declined, 57.6°); with the 71 of 93 keyframes within 10 px of the true hand
-    mask left out, 100 % and 0.34°."""
-    if clearance_px <= 0 or view.occluder is None:
-        return False
-    size = 2 * clearance_px + 1
-    near = cv2.dilate(view.occluder.astype(np.uint8), np.ones((size, size), np.uint8)) > 0
-    return bool(np.any(near & view.mask))
 
 
 def masked_points(view: SpinView, K: np.ndarray, erode_px: int) -> tuple[np.ndarray, np.ndarray]:

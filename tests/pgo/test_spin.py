@@ -479,44 +479,38 @@ def test_band_passed_keeps_a_logos_edges_and_drops_a_facet_ripple_and_smooth_sha
     assert np.all(kept[~valid] == 0.0)
 
 
-def _beside_a_hand(view: SpinView) -> SpinView:
-    """``view`` with an occluder blob 4 px right of its mask (what the tracker finds in front of the object)."""
+
+def _behind_a_hand(view: SpinView, k: int, half_width: float) -> SpinView:
+    """``view`` with only a vertical band of its mask left (``half_width`` of the mask's width either side
+    of a centre that moves from view to view): what a hand sweeping in front leaves of a can."""
     ys, xs = np.nonzero(view.mask)
-    occluder = np.zeros_like(view.mask)
-    row = int(np.median(ys))
-    occluder[row - 10:row + 10, xs.max() + 4:xs.max() + 24] = True
-    return SpinView(view.index, view.gray, view.depth_m, view.mask, view.ob_in_cam, occluder=occluder)
+    x0, width = xs.min(), xs.max() - xs.min()
+    centre = x0 + int(width * (0.25 + 0.5 * ((k * 0.37) % 1)))
+    band = np.zeros_like(view.mask)
+    band[:, centre - int(width * half_width):centre + int(width * half_width)] = True
+    return SpinView(view.index, view.gray, view.depth_m, view.mask & band, view.ob_in_cam)
 
 
-def test_where_the_keyframes_beside_a_hand_contradict_the_rest_the_graph_runs_again_without_them(
-        can_views, monkeypatch):
-    """Development can s1000 behind the hand: the pairs of the keyframes beside the hand read its motion
-    and the graph declined (near pairs 95 % consistent, 57.6°). With ``occluder_clearance_px`` it runs again
-    on the print strips of the keyframes clear of the occluder; those beside it follow the constant-rate
-    prior. Here the pairs of a third of the keyframes (a hand's sweep) read 20° off."""
-    import gtr.pgo.spin as spin
-
+def test_slivers_a_hand_leaves_of_a_can_are_left_out_of_the_print_strips(can_views):
+    """Development can s1000 behind the hand: keyframes where the hand hides most of the can give strips of
+    1–17 % of the bins where the others give 21–25 %, and their pairs read wrong (at the true poses 95 % of
+    the near pairs consistent: the graph declined; 57.6° tracked). Where the graph declines,
+    ``min_strip_share`` runs it again without those strips; their spin follows the constant-rate prior.
+    Here a third of the keyframes keep a band of a quarter of the can."""
     views, seq = can_views
     truth = [v.ob_in_cam.copy() for v in views]
     axis = symmetry_axis(views, seq.K, ON)
-    swept = set(range(16, 32))
-    drifted = [_beside_a_hand(v) if v.index in swept else v for v in _turned(views, axis, 0.4)]
-    measure = spin._pair_measurements
-
-    def read_the_hand(strips, measured, *args, **kwargs):
-        pairs = measure(strips, measured, *args, **kwargs)
-        return [(i, j, d + 20.0 if {i, j} & swept else d, w) for i, j, d, w in pairs]   # positions = frames
-
-    monkeypatch.setattr(spin, "_pair_measurements", read_the_hand)
-    declined = optimise_spin(drifted, seq.K, ON)
-    assert declined.poses == {} and declined.declined.endswith("consistent"), declined.declined
-    result = optimise_spin(drifted, seq.K, SpinGraphConfig(enabled=True, occluder_clearance_px=10))
-    assert result.declined == "" and result.strips == "print clear of the occluder", result.declined
-    assert result.measured == len(views) - len(swept)
-    after = _spin_errors(_corrected(drifted, result), truth, axis)
+    drifted = [_behind_a_hand(v, k, 0.12) if 16 <= v.index < 32 else v
+               for k, v in enumerate(_turned(views, axis, 0.4))]
+    declined = optimise_spin(drifted, seq.K, SpinGraphConfig(enabled=True, min_strip_share=0.0))
+    assert not declined.corrections_deg and declined.declined.endswith("consistent"), declined.declined
+    result = optimise_spin(drifted, seq.K, ON)   # the default min_strip_share 0.5
+    assert result.declined == "" and result.strips == "print, slivers left out", result.declined
+    assert result.measured == len(views) - 16
     before = _spin_errors(drifted, truth, axis)
-    assert np.median(after) < 4.0 and after.max() < 6.0 and before.max() > 18.0, (np.median(after), after.max())
-    # Nothing beside an occluder: the setting changes nothing.
-    monkeypatch.undo()
-    assert optimise_spin(_turned(views, axis, 0.4), seq.K, SpinGraphConfig(enabled=True, occluder_clearance_px=10)
-                         ).corrections_deg == optimise_spin(_turned(views, axis, 0.4), seq.K, ON).corrections_deg
+    after = _spin_errors(_corrected(drifted, result), truth, axis)
+    # Measured: median 0.62°, worst 8.99° (a hidden keyframe on the rate prior), from 9.4° / 18.8°.
+    assert before.max() > 18.0 and np.median(after) < 2.0 and after.max() < 12.0, (np.median(after), after.max())
+    # A whole can in every keyframe: the graph runs on every strip the first time, as without the setting.
+    whole = optimise_spin(_turned(views, axis, 0.4), seq.K, ON)
+    assert whole.strips == "print" and whole.measured == len(views)
