@@ -1,8 +1,8 @@
 """Benchmark: the offline spin graph alone, two settings on the same tracks (issue 15).
 
     .venv/bin/python benchmarks/bench_spin_graph.py --seeds 1000-1011 [--objects can,bottle,spray] \
-        [--noise none,real] [--occluder none,hand] [--family stripes,...] [--base spin.band_pass_pairs=false] [--new ""] \
-        [--out runs/spin_graph]
+        [--noise none,real] [--occluder none,hand] [--family stripes,...] \
+        [--base spin.band_pass_pairs=false] [--new ""] [--out runs/spin_graph]
 
 Each randomised sequence (``synth.variety=random``, 120 frames; generated once under OUT/data) is tracked
 once with ``spin=off`` by this tree's tracker and its poses, flags, keyframes and masks are kept under
@@ -10,7 +10,7 @@ OUT/tracks (a rerun reads them: the tracker is deterministic and the graph is wh
 spin graph then runs on those keyframes twice, with the defaults plus ``--base`` overrides and with the
 defaults plus ``--new`` overrides, in this process. Prints per sequence the tracker's mean rotation
 error, each setting's (first frame aligned) and the setting-``new`` graph's decline reason or which
-strips it used, then per class and noise level median / p90 / worst and how many sequences moved by
+strips it used, then per class and noise level (and occluder) median / p90 / worst and how many sequences moved by
 more than 0.5° either way. Seeds 1000–1011 are the development split, 2000–2011 the held-out one
 (``workflows.heldout``): tune on the first only. ``--family`` keeps the sequences whose drawn print is of
 those families (``gtr.synth.variants.random_print_family``), e.g. the banded development cans

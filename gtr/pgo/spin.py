@@ -264,11 +264,11 @@ def _spin_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndarr
         # left out follow the rate prior: development can s1001 behind the hand, 14 strips left spanning 73 %
         # of the turn, 16.5 -> 19.5°; the seven it helped spanned 82-99 %).
         for band_pass, name in ((False, "print"), (True, "band-passed print"))[:1 + config.band_pass_pairs]:
-            whole = _print_corrections(views, K, axis, about, off_axis, frame, config, band_pass=band_pass,
-                                       min_share=config.min_strip_share)
-            if not whole.declined and whole.coverage >= config.sliver_retry_coverage:
-                whole.strips = f"{name}, slivers left out"
-                return whole
+            retried = _print_corrections(views, K, axis, about, off_axis, frame, config, band_pass=band_pass,
+                                         min_share=config.min_strip_share)
+            if not retried.declined and retried.coverage >= config.sliver_retry_coverage:
+                retried.strips = f"{name}, slivers left out"
+                return retried
     return result
 
 

@@ -479,7 +479,6 @@ def test_band_passed_keeps_a_logos_edges_and_drops_a_facet_ripple_and_smooth_sha
     assert np.all(kept[~valid] == 0.0)
 
 
-
 def _behind_a_hand(view: SpinView, k: int, half_width: float) -> SpinView:
     """``view`` with only a vertical band of its mask left (``half_width`` of the mask's width either side
     of a centre that moves from view to view): what a hand sweeping in front leaves of a can."""
