@@ -36,7 +36,7 @@ from gtr.tracking.object_model import ObjectModel, frame_cloud
 from gtr.pgo.spin_config import SpinGraphConfig, SpinView
 from gtr.pgo.spin_axis import MANTLE_XTOL, axis_fit, refine_axis, spin_about, wrap_deg
 from gtr.pgo.spin_strips import (Strip, StripFrame, remove_static_template, shape_strips, strip_frame,
-                                 unwrapped_strips)
+                                 unwrapped_strips, without_slivers)
 from gtr.pgo.spin_solve import solve_corrections
 from gtr.results import FLAG_LOST, FLAG_LOW_TEXTURE
 
@@ -250,11 +250,13 @@ def _spin_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndarr
     print's decline where none passes."""
     about, off_axis = _spin_table(views, axis[0])
     frame = strip_frame(views, K, axis, config)   # shared by every kind of strip
-    result = _print_corrections(views, K, axis, about, off_axis, frame, config)
+    unwrapped: dict = {}                           # print strips unwrapped once, read again by the retry
+    result = _print_corrections(views, K, axis, about, off_axis, frame, config, unwrapped=unwrapped)
     if result.declined:
         result = _shape_fallback(views, result, about, off_axis, axis, frame, config)
     if result.declined and config.band_pass_pairs:
-        band = _print_corrections(views, K, axis, about, off_axis, frame, config, band_pass=True)
+        band = _print_corrections(views, K, axis, about, off_axis, frame, config, band_pass=True,
+                                  unwrapped=unwrapped)
         if not band.declined:
             band.strips = "band-passed print"
             return band
@@ -265,7 +267,7 @@ def _spin_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndarr
         # of the turn, 16.5 -> 19.5°; the seven it helped spanned 82-99 %).
         for band_pass, name in ((False, "print"), (True, "band-passed print"))[:1 + config.band_pass_pairs]:
             retried = _print_corrections(views, K, axis, about, off_axis, frame, config, band_pass=band_pass,
-                                         min_share=config.min_strip_share)
+                                         min_share=config.min_strip_share, unwrapped=unwrapped)
             if not retried.declined and retried.coverage >= config.sliver_retry_coverage:
                 retried.strips = f"{name}, slivers left out"
                 return retried
@@ -274,22 +276,32 @@ def _spin_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndarr
 
 def _print_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndarray, np.ndarray],
                        about: np.ndarray, off_axis: np.ndarray, frame: StripFrame | None, config: SpinGraphConfig,
-                       band_pass: bool = False, min_share: float = 0.0) -> SpinGraphResult:
+                       band_pass: bool = False, min_share: float = 0.0, unwrapped: dict | None = None
+                       ) -> SpinGraphResult:
     """The graph on the print strips: on the rows where the object is a surface of revolution
     (``max_row_off_profile``); where that declines and rows were left out, again on every row (what a few
     off-profile rows read is better than nothing: noisy development spray s1003, 102° tracked, needs its
     nozzle rows to find pairs at all). ``band_pass``: the strips band-passed in angle
     (:func:`gtr.pgo.spin_strips.band_passed`); ``min_share``: strips with fewer bins than that share of the
-    keyframes' 90th percentile left out (:func:`gtr.pgo.spin_strips.unwrapped_strips`)."""
+    keyframes' 90th percentile left out (:func:`gtr.pgo.spin_strips.without_slivers`); ``unwrapped``: the
+    strips already unwrapped, by (revolved rows only, band-passed), filled as they are."""
+    unwrapped = {} if unwrapped is None else unwrapped
+
+    def strips_of(revolved_only: bool) -> tuple[list[Strip | None], int]:
+        key = (revolved_only, band_pass)
+        if key not in unwrapped:
+            unwrapped[key] = unwrapped_strips(views, K, axis, off_axis, config, frame, revolved_only=revolved_only,
+                                              band_pass=band_pass)
+        strips, left_out = unwrapped[key]
+        return without_slivers(strips, min_share), left_out   # new objects: the graph may rewrite their values
+
     result = None
     if config.max_row_off_profile < 1:
-        strips, left_out = unwrapped_strips(views, K, axis, off_axis, config, frame, revolved_only=True,
-                                            band_pass=band_pass, min_share=min_share)
+        strips, left_out = strips_of(True)
         result = _corrections_from(views, strips, about, off_axis, axis, config)
         result.rows_left_out = left_out
     if result is None or (result.declined and result.rows_left_out):
-        strips, _ = unwrapped_strips(views, K, axis, off_axis, config, frame, band_pass=band_pass,
-                                     min_share=min_share)
+        strips, _ = strips_of(False)
         result = _corrections_from(views, strips, about, off_axis, axis, config)
     return result
 

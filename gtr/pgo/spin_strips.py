@@ -61,15 +61,11 @@ def strip_frame(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray
 
 def unwrapped_strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.ndarray, np.ndarray],
                      off_axis: np.ndarray, config: SpinGraphConfig, frame: StripFrame | None,
-                     revolved_only: bool = False, band_pass: bool = False, min_share: float = 0.0
-                     ) -> tuple[list[Strip | None], int]:
+                     revolved_only: bool = False, band_pass: bool = False) -> tuple[list[Strip | None], int]:
     """Every keyframe's unwrapped print strip (None where it has none) in ``frame`` (:func:`strip_frame`)
     and how many height rows were left out as off the surface of revolution (``revolved_only``:
     :func:`_revolved_rows`; each keyframe's axis offset is then re-fitted on those rows alone, as a nozzle
-    pulls it by millimetres). ``band_pass``: each strip row band-passed in angle (:func:`band_passed`).
-    ``min_share``: a strip with fewer valid bins than this share of the strips' 90th percentile is None (where
-    a hand hides most of a can, development can s1000: 1–17 % of the bins against 21–25 %, and at the true
-    poses 95 % of the near pairs consistent, 100 % without them)."""
+    pulls it by millimetres). ``band_pass``: each strip row band-passed in angle (:func:`band_passed`)."""
     if frame is None:
         return [None] * len(views), 0
     direction = axis_obj[0]
@@ -119,11 +115,18 @@ def unwrapped_strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.nd
         row_mean = mean.sum(1, keepdims=True) / np.maximum(valid.sum(1, keepdims=True), 1)
         values = np.where(valid, mean - row_mean, 0.0)  # a band running round the axis says nothing
         strips.append(Strip(values.astype(np.float32), valid.astype(np.float32)))
-    if min_share > 0:
-        sizes = [float(strip.valid.sum()) for strip in strips if strip is not None]
-        floor = max(min_share * float(np.percentile(sizes, 90)), 1.0) if sizes else 0.0
-        strips = [strip if strip is None or float(strip.valid.sum()) >= floor else None for strip in strips]
     return strips, int(np.count_nonzero(~revolved))
+
+
+def without_slivers(strips: list[Strip | None], min_share: float) -> list[Strip | None]:
+    """``strips`` as new Strip objects (their arrays shared), None for every strip with fewer valid bins than
+    ``min_share`` of the strips' 90th percentile (0: none left out). Where a hand hides most of a can
+    (development can s1000) such strips hold 1–17 % of the bins against 21–25 %, and at the true poses 95 %
+    of the near pairs were consistent, 100 % without them."""
+    sizes = [float(strip.valid.sum()) for strip in strips if strip is not None]
+    floor = max(min_share * float(np.percentile(sizes, 90)), 1.0) if sizes and min_share > 0 else 0.0
+    return [None if strip is None or float(strip.valid.sum()) < floor else Strip(strip.values, strip.valid)
+            for strip in strips]
 
 
 def band_passed(values: np.ndarray, valid: np.ndarray, sigmas_deg: tuple[float, float], bin_deg: float
