@@ -90,6 +90,8 @@ def main() -> None:
     parser.add_argument("--base", default="spin.band_pass_pairs=false", help="overrides of the base setting")
     parser.add_argument("--new", default="", help="overrides of the new setting (default: the defaults)")
     parser.add_argument("--out", type=Path, default=REPO / "runs" / "spin_graph")
+    parser.add_argument("--tracks-only", action="store_true",
+                        help="only track and cache the sequences (OUT/tracks), no graph: prepare a split once")
     args = parser.parse_args()
     base, new = args.base.split(), args.new.split()
     rows = []
@@ -103,6 +105,9 @@ def main() -> None:
                     continue
                 track = _tracked(obj, noise, seed, args.out, occluder)
                 tracker = _rotation_error(list(track["poses"]), open_sequence(track["data"], check_images=False))
+                if args.tracks_only:
+                    print(f"| {Path(track['data']).name} | {family} | {tracker:.2f} | | | not run |", flush=True)
+                    continue
                 r_base, _, _ = _graph(track, base)
                 r_new, used, _ = _graph(track, new)
                 label = noise if occluder == "none" else f"{noise}, {occluder}"

@@ -34,9 +34,10 @@ from gtr.geometry import make_pose
 from gtr.tracking.direct import GeometricTarget, blind_rotation_axis
 from gtr.tracking.object_model import ObjectModel, frame_cloud
 from gtr.pgo.spin_config import SpinGraphConfig, SpinView
-from gtr.pgo.spin_axis import MANTLE_XTOL, axis_fit, refine_axis, spin_about, wrap_deg
+from gtr.pgo.spin_axis import MANTLE_XTOL, axis_fit, refine_axis, spin_about
 from gtr.pgo.spin_strips import (Strip, StripFrame, remove_static_template, shape_strips, strip_frame,
-                                 unwrapped_strips, without_slivers)
+                                 unwrapped_strips, without_blanks, without_slivers)
+from gtr.pgo.spin_pairs import pair_measurements as _pair_measurements
 from gtr.pgo.spin_solve import solve_corrections
 from gtr.results import FLAG_LOST, FLAG_LOW_TEXTURE
 
@@ -260,30 +261,36 @@ def _spin_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndarr
         if not band.declined:
             band.strips = "band-passed print"
             return band
-    if result.declined and config.min_strip_share > 0:
-        # Slivers (a hand in front hides most of the object) read wrong pairs: the print strips, then the
-        # band-passed ones, again without them, under the same gates and a stricter coverage (the keyframes
-        # left out follow the rate prior: development can s1001 behind the hand, 14 strips left spanning 73 %
-        # of the turn, 16.5 -> 19.5°; the seven it helped spanned 82-99 %).
+    # Slivers (a hand in front hides most of the object) read wrong pairs: the print strips, then the
+    # band-passed ones, again without them, under the same gates and a stricter coverage (the keyframes left
+    # out follow the rate prior: development can s1001 behind the hand, 14 strips left spanning 73 % of the
+    # turn, 16.5 -> 19.5°; the seven it helped spanned 82-99 %); then without the blank strips too.
+    retries = [(config.min_strip_share, 0.0, "slivers left out", config.min_strip_share > 0),
+               (config.min_strip_share, config.min_strip_contrast, "slivers and blanks left out",
+                config.min_strip_contrast > 0)]
+    for min_share, min_contrast, left_out, wanted in retries:
+        if not result.declined or not wanted:
+            continue
         for band_pass, name in ((False, "print"), (True, "band-passed print"))[:1 + config.band_pass_pairs]:
             retried = _print_corrections(views, K, axis, about, off_axis, frame, config, band_pass=band_pass,
-                                         min_share=config.min_strip_share, unwrapped=unwrapped)
+                                         min_share=min_share, min_contrast=min_contrast, unwrapped=unwrapped)
             if not retried.declined and retried.coverage >= config.sliver_retry_coverage:
-                retried.strips = f"{name}, slivers left out"
+                retried.strips = f"{name}, {left_out}"
                 return retried
     return result
 
 
 def _print_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndarray, np.ndarray],
                        about: np.ndarray, off_axis: np.ndarray, frame: StripFrame | None, config: SpinGraphConfig,
-                       band_pass: bool = False, min_share: float = 0.0, unwrapped: dict | None = None
-                       ) -> SpinGraphResult:
+                       band_pass: bool = False, min_share: float = 0.0, min_contrast: float = 0.0,
+                       unwrapped: dict | None = None) -> SpinGraphResult:
     """The graph on the print strips: on the rows where the object is a surface of revolution
     (``max_row_off_profile``); where that declines and rows were left out, again on every row (what a few
     off-profile rows read is better than nothing: noisy development spray s1003, 102° tracked, needs its
     nozzle rows to find pairs at all). ``band_pass``: the strips band-passed in angle
     (:func:`gtr.pgo.spin_strips.band_passed`); ``min_share``: strips with fewer bins than that share of the
-    keyframes' 90th percentile left out (:func:`gtr.pgo.spin_strips.without_slivers`); ``unwrapped``: the
+    keyframes' 90th percentile left out (:func:`gtr.pgo.spin_strips.without_slivers`); ``min_contrast``:
+    strips whose RMS is under that share of the 90th percentile left out (:func:`without_blanks`); ``unwrapped``: the
     strips already unwrapped, by (revolved rows only, band-passed), filled as they are."""
     unwrapped = {} if unwrapped is None else unwrapped
 
@@ -293,7 +300,8 @@ def _print_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndar
             unwrapped[key] = unwrapped_strips(views, K, axis, off_axis, config, frame, revolved_only=revolved_only,
                                               band_pass=band_pass)
         strips, left_out = unwrapped[key]
-        return without_slivers(strips, min_share), left_out   # new objects: the graph may rewrite their values
+        # New objects: the graph may rewrite their values.
+        return without_blanks(without_slivers(strips, min_share), min_contrast), left_out
 
     result = None
     if config.max_row_off_profile < 1:
@@ -387,59 +395,3 @@ def _turning(about_deg: float, off_axis_deg: float, tol_deg: float, max_share: f
     if off_axis_deg <= still_deg:
         return True
     return off_axis_deg <= tol_deg and off_axis_deg <= max_share * abs(about_deg)
-
-
-# ------------------------------------------------------------------------------------------ pairs
-def _pair_measurements(strips: list[Strip | None], measured: list[int], static: dict[tuple[int, int], float],
-                       config: SpinGraphConfig, max_view_deg: float = 180.0) -> list[tuple[int, int, float, float]]:
-    """(i, j, δ_j − δ_i in degrees, weight) for every pair of strips with a distinct correlation peak.
-    ``static[(i, j)]`` is the shift at which appearance fixed to the camera (shading the background did not
-    remove, a busy print's median) lines up: the correlation there is ignored (±``static_exclusion_deg``).
-    Pairs the tracker turned less than twice that apart are measured only with ``still_pairs``: a tracker
-    that reads a plain can as still while it turns leaves the print's shift as the only peak outside the
-    exclusion (noisy held-out bottle s2003, 83° tracked), and a truly still object leaves no distinct one.
-    Pairs the tracker turned more than ``max_view_deg`` apart (mod 360°) are not measured (the shape
-    strips: a protrusion seen from two sides shows two parts of it, and the pair reads their offset)."""
-    n_t = strips[measured[0]].values.shape[1]
-    spectra = {}
-    for i in measured:
-        s = strips[i]
-        spectra[i] = (np.fft.rfft(s.values, axis=1), np.fft.rfft(s.valid, axis=1),
-                      np.fft.rfft(s.values ** 2, axis=1))
-    shifts_deg = np.arange(n_t) * config.bin_deg
-    exclusion = int(round(config.exclusion_deg / config.bin_deg))
-    out = []
-    for a_pos, i in enumerate(measured):
-        fa, ma, qa = spectra[i]
-        for j in measured[a_pos + 1:]:
-            if abs(wrap_deg(static[(i, j)])) > max_view_deg:   # seen from too different directions
-                continue
-            fb, mb, qb = spectra[j]
-            # c(s) = Σ_θ A(θ) B(θ + s), over the height rows.
-            corr = np.fft.irfft((np.conj(fa) * fb).sum(0), n=n_t)
-            overlap = np.fft.irfft((np.conj(ma) * mb).sum(0), n=n_t)
-            energy_a = np.fft.irfft((np.conj(qa) * mb).sum(0), n=n_t)
-            energy_b = np.fft.irfft((np.conj(ma) * qb).sum(0), n=n_t)
-            ncc = corr / np.sqrt(np.maximum(energy_a * energy_b, 1e-12))
-            ncc[overlap < config.min_overlap * min(strips[i].valid.sum(), strips[j].valid.sum())] = -1.0
-            if config.static_exclusion_deg > 0:
-                if abs(static[(i, j)]) < 2 * config.static_exclusion_deg and not config.still_pairs:
-                    continue
-                ncc[np.abs(wrap_deg(shifts_deg - static[(i, j)])) <= config.static_exclusion_deg] = -1.0
-            best = int(np.argmax(ncc))
-            peak = float(ncc[best])
-            if peak < config.min_ncc:
-                continue
-            distance = np.abs((np.arange(n_t) - best + n_t // 2) % n_t - n_t // 2)
-            # The best other local maximum (a periodic print's next stripe), not the peak's own shoulder.
-            peaks = (ncc > np.roll(ncc, 1)) & (ncc >= np.roll(ncc, -1)) & (distance > exclusion)
-            rival = float(ncc[peaks].max(initial=-1.0))
-            if peak - rival < config.min_margin:
-                continue
-            left, right = ncc[(best - 1) % n_t], ncc[(best + 1) % n_t]
-            offset = 0.0
-            curvature = left - 2 * peak + right
-            if curvature < 0 and left > -1 and right > -1:
-                offset = 0.5 * (left - right) / curvature
-            out.append((i, j, float(wrap_deg(shifts_deg[best] + offset * config.bin_deg)), peak))
-    return out

@@ -118,6 +118,20 @@ def unwrapped_strips(views: list[SpinView], K: np.ndarray, axis_obj: tuple[np.nd
     return strips, int(np.count_nonzero(~revolved))
 
 
+def without_blanks(strips: list[Strip | None], min_share: float) -> list[Strip | None]:
+    """``strips`` as new Strip objects (their arrays shared), None for every strip whose RMS value is under
+    ``min_share`` of the strips' 90th percentile (0: none left out). A keyframe that sees none of a banded
+    print's marks holds only residual shading fixed to the camera once its rows' means are removed, and its
+    pairs read a shift just outside the camera-fixed one (development banded bottle s1013 at its true poses:
+    25 of 56 near pairs off by 4-27°, all between keyframes whose strips' RMS was 0.04-0.08 where those that
+    see the logo give 0.09-0.12; 2 of 29 without them)."""
+    rms = [float(np.sqrt((s.values ** 2).sum() / max(float(s.valid.sum()), 1.0))) if s is not None else 0.0
+           for s in strips]
+    known = [r for r, s in zip(rms, strips) if s is not None]
+    floor = min_share * float(np.percentile(known, 90)) if known and min_share > 0 else 0.0
+    return [None if s is None or r < floor else Strip(s.values, s.valid) for s, r in zip(strips, rms)]
+
+
 def without_slivers(strips: list[Strip | None], min_share: float) -> list[Strip | None]:
     """``strips`` as new Strip objects (their arrays shared), None for every strip with fewer valid bins than
     ``min_share`` of the strips' 90th percentile (0: none left out). Where a hand hides most of a can

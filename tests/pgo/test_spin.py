@@ -513,3 +513,55 @@ def test_slivers_a_hand_leaves_of_a_can_are_left_out_of_the_print_strips(can_vie
     # A whole can in every keyframe: the graph runs on every strip the first time, as without the setting.
     whole = optimise_spin(_turned(views, axis, 0.4), seq.K, ON)
     assert whole.strips == "print" and whole.measured == len(views)
+
+
+def test_blank_strips_of_a_banded_print_are_left_out_and_nothing_else():
+    """Keyframes that see none of a banded print's marks keep only residual shading (RMS 0.04–0.08 on
+    development bottle s1013, where those that see its logo give 0.09–0.12): ``without_blanks`` leaves out
+    the strips under the given share of the 90th-percentile RMS, keeps the rest as they are, and leaves
+    every strip at 0."""
+    from gtr.pgo.spin_strips import Strip, without_blanks
+
+    rng = np.random.default_rng(3)
+    valid = np.zeros((20, 360), np.float32)
+    valid[:, 100:220] = 1.0
+
+    def strip(rms: float) -> Strip:
+        return Strip((rng.normal(0.0, rms, valid.shape) * valid).astype(np.float32), valid.copy())
+
+    strips = [strip(0.11) for _ in range(6)] + [strip(0.05) for _ in range(6)] + [None]
+    kept = without_blanks(strips, 0.7)
+    assert [s is not None for s in kept] == [True] * 6 + [False] * 7
+    assert all(np.array_equal(k.values, s.values) for k, s in zip(kept[:6], strips[:6]))
+    assert [s is not None for s in without_blanks(strips, 0.0)] == [True] * 12 + [False]
+    uniform = [strip(0.08) for _ in range(8)]          # a busy print: every view alike, none left out
+    assert all(s is not None for s in without_blanks(uniform, 0.7))
+
+
+def test_the_blank_retry_runs_only_where_every_other_strip_declines(can_views, monkeypatch):
+    """``min_strip_contrast`` is read only after the print, shape, band-passed and sliver-free strips have all
+    declined: a drifting can its print corrects never reaches it; a can whose keyframes 16–31 show a blurred
+    print (near pairs 84 % consistent: every kind declines) does, and stays declined where leaving out the
+    low-contrast strips does not pass the gates either (their RMS, 0.06–0.07, is that of the others)."""
+    import gtr.pgo.spin as spin
+
+    views, seq = can_views
+    axis = symmetry_axis(views, seq.K, ON)
+    floors = []
+    real = spin.without_blanks
+    monkeypatch.setattr(spin, "without_blanks", lambda strips, share: floors.append(share) or real(strips, share))
+    with_floor = SpinGraphConfig(enabled=True, min_strip_contrast=0.6)
+    corrected = optimise_spin(_turned(views, axis, 0.4), seq.K, with_floor)
+    assert corrected.declined == "" and corrected.strips == "print" and set(floors) == {0.0}
+
+    def blurred(v: SpinView) -> SpinView:
+        smooth = cv2.GaussianBlur(v.gray.astype(np.float32), (0, 0), 6.0)
+        return SpinView(v.index, np.where(v.mask, smooth, v.gray).astype(np.uint8), v.depth_m, v.mask, v.ob_in_cam)
+
+    blank = [blurred(v) if 16 <= v.index < 32 else v for v in _turned(views, axis, 0.4)]
+    floors.clear()
+    declined = optimise_spin(blank, seq.K, with_floor)
+    assert declined.declined.endswith("consistent") and not declined.corrections_deg and 0.6 in floors
+    floors.clear()
+    optimise_spin(blank, seq.K, SpinGraphConfig(enabled=True, min_strip_contrast=0.0))
+    assert set(floors) == {0.0}
