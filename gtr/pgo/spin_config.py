@@ -46,8 +46,9 @@ class SpinGraphConfig:
                                       # with fewer bins than this share of the keyframes' 90th percentile
                                       # (slivers a hand leaves; 0: no second try) ...
     sliver_retry_coverage: float = 0.8  # ... kept where its pairs span at least this share of the turn
-    min_strip_contrast: float = 0.0   # where that declines too: again without the strips whose RMS is under this
-                                      # share of the keyframes' 90th percentile (blank views of a banded print)
+    min_strip_contrast: float = 0.6   # where that declines too: again without the strips whose RMS is under this
+                                      # share of the keyframes' 90th percentile (blank views of a banded print;
+                                      # 0: no such try; session 41)
     min_overlap: float = 0.3          # a pair's strips overlap in this share of the smaller one's bins at the peak
     min_ncc: float = 0.35             # the correlation peak ...
     min_margin: float = 0.08          # ... beats every other local maximum more than ``exclusion_deg`` away by this

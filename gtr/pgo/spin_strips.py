@@ -123,8 +123,8 @@ def without_blanks(strips: list[Strip | None], min_share: float) -> list[Strip |
     ``min_share`` of the strips' 90th percentile (0: none left out). A keyframe that sees none of a banded
     print's marks holds only residual shading fixed to the camera once its rows' means are removed, and its
     pairs read a shift just outside the camera-fixed one (development banded bottle s1013 at its true poses:
-    25 of 56 near pairs off by 4-27°, all between keyframes whose strips' RMS was 0.04-0.08 where those that
-    see the logo give 0.09-0.12; 2 of 29 without them)."""
+    25 of 56 near pairs off by 3-27°, 24 of them with a strip of RMS 0.059-0.083, where 27 of the 31 right
+    ones have both at 0.083-0.118; 2 of 29 off without them)."""
     rms = [float(np.sqrt((s.values ** 2).sum() / max(float(s.valid.sum()), 1.0))) if s is not None else 0.0
            for s in strips]
     known = [r for r, s in zip(rms, strips) if s is not None]

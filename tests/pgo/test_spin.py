@@ -516,8 +516,8 @@ def test_slivers_a_hand_leaves_of_a_can_are_left_out_of_the_print_strips(can_vie
 
 
 def test_blank_strips_of_a_banded_print_are_left_out_and_nothing_else():
-    """Keyframes that see none of a banded print's marks keep only residual shading (RMS 0.04–0.08 on
-    development bottle s1013, where those that see its logo give 0.09–0.12): ``without_blanks`` leaves out
+    """Keyframes that see none of a banded print's marks keep only residual shading (RMS 0.059–0.083 on
+    development bottle s1013, where those that see its logo give 0.083–0.118): ``without_blanks`` leaves out
     the strips under the given share of the 90th-percentile RMS, keeps the rest as they are, and leaves
     every strip at 0."""
     from gtr.pgo.spin_strips import Strip, without_blanks
