@@ -265,15 +265,15 @@ def _spin_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndarr
     # band-passed ones, again without them, under the same gates and a stricter coverage (the keyframes left
     # out follow the rate prior: development can s1001 behind the hand, 14 strips left spanning 73 % of the
     # turn, 16.5 -> 19.5°; the seven it helped spanned 82-99 %); then without the blank strips too.
-    retries = [(config.min_strip_share, 0.0, "slivers left out", config.min_strip_share > 0),
-               (config.min_strip_share, config.min_strip_contrast, "slivers and blanks left out",
-                config.min_strip_contrast > 0)]
-    for min_share, min_contrast, left_out, wanted in retries:
+    retries = [(0.0, "slivers left out", config.min_strip_share > 0),
+               (config.min_strip_contrast, "slivers and blanks left out", config.min_strip_contrast > 0)]
+    for min_contrast, left_out, wanted in retries:
         if not result.declined or not wanted:
             continue
         for band_pass, name in ((False, "print"), (True, "band-passed print"))[:1 + config.band_pass_pairs]:
             retried = _print_corrections(views, K, axis, about, off_axis, frame, config, band_pass=band_pass,
-                                         min_share=min_share, min_contrast=min_contrast, unwrapped=unwrapped)
+                                         min_share=config.min_strip_share, min_contrast=min_contrast,
+                                         unwrapped=unwrapped)
             if not retried.declined and retried.coverage >= config.sliver_retry_coverage:
                 retried.strips = f"{name}, {left_out}"
                 return retried

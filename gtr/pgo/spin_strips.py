@@ -127,9 +127,7 @@ def without_blanks(strips: list[Strip | None], min_share: float) -> list[Strip |
     ones have both at 0.083-0.118; 2 of 29 off without them)."""
     rms = [float(np.sqrt((s.values ** 2).sum() / max(float(s.valid.sum()), 1.0))) if s is not None else 0.0
            for s in strips]
-    known = [r for r, s in zip(rms, strips) if s is not None]
-    floor = min_share * float(np.percentile(known, 90)) if known and min_share > 0 else 0.0
-    return [None if s is None or r < floor else Strip(s.values, s.valid) for s, r in zip(strips, rms)]
+    return _without_below(strips, rms, min_share, 0.0)
 
 
 def without_slivers(strips: list[Strip | None], min_share: float) -> list[Strip | None]:
@@ -137,10 +135,18 @@ def without_slivers(strips: list[Strip | None], min_share: float) -> list[Strip 
     ``min_share`` of the strips' 90th percentile (0: none left out). Where a hand hides most of a can
     (development can s1000) such strips hold 1–17 % of the bins against 21–25 %, and at the true poses 95 %
     of the near pairs were consistent, 100 % without them."""
-    sizes = [float(strip.valid.sum()) for strip in strips if strip is not None]
-    floor = max(min_share * float(np.percentile(sizes, 90)), 1.0) if sizes and min_share > 0 else 0.0
-    return [None if strip is None or float(strip.valid.sum()) < floor else Strip(strip.values, strip.valid)
-            for strip in strips]
+    sizes = [float(strip.valid.sum()) if strip is not None else 0.0 for strip in strips]
+    return _without_below(strips, sizes, min_share, 1.0)
+
+
+def _without_below(strips: list[Strip | None], measure: list[float], min_share: float, least: float
+                   ) -> list[Strip | None]:
+    """``strips`` as new Strip objects, None where ``measure`` (one value per strip) is under ``min_share`` of
+    the 90th percentile over the strips that exist, or under ``least`` (nothing left out at ``min_share`` 0)."""
+    known = [m for m, strip in zip(measure, strips) if strip is not None]
+    floor = max(min_share * float(np.percentile(known, 90)), least) if known and min_share > 0 else 0.0
+    return [None if strip is None or m < floor else Strip(strip.values, strip.valid)
+            for strip, m in zip(strips, measure)]
 
 
 def band_passed(values: np.ndarray, valid: np.ndarray, sigmas_deg: tuple[float, float], bin_deg: float
