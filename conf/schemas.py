@@ -29,7 +29,7 @@ REFINE_KEYS = (
     "voxel_m", "icp_distances_m", "icp_min_fitness", "icp_max_correction_deg", "icp_max_correction_m",
     "photometric_points", "photometric_blur_px", "refine_iterations", "image_term_low_texture",
     "image_term_max_complexity",
-    "static_appearance_tol", "spin_scan_deg", "spin_scan_step_deg", "spin_scan_min_gain", "spin_scan_min_distinct",
+    "static_appearance_tol", "static_retry_spin_deg", "spin_scan_deg", "spin_scan_step_deg", "spin_scan_min_gain", "spin_scan_min_distinct",
     "spin_scan_min_samples", "spin_scan_min_revolution",
     "spin_print_frames", "spin_print_static_tol", "spin_print_min_gain",
     "spin_scan_gap_deg", "spin_scan_lookback", "spin_scan_static_exclusion_deg", "spin_scan_holds",

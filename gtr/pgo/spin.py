@@ -306,11 +306,13 @@ def _print_corrections(views: list[SpinView], K: np.ndarray, axis: tuple[np.ndar
     result = None
     if config.max_row_off_profile < 1:
         strips, left_out = strips_of(True)
-        result = _corrections_from(views, strips, about, off_axis, axis, config)
+        result = _corrections_from(views, strips, about, off_axis, axis, config,
+                                   min_pair_contrast=config.min_pair_contrast)
         result.rows_left_out = left_out
     if result is None or (result.declined and result.rows_left_out):
         strips, _ = strips_of(False)
-        result = _corrections_from(views, strips, about, off_axis, axis, config)
+        result = _corrections_from(views, strips, about, off_axis, axis, config,
+                                   min_pair_contrast=config.min_pair_contrast)
     return result
 
 
@@ -333,17 +335,18 @@ def _shape_fallback(views: list[SpinView], declined: SpinGraphResult, about: np.
 
 
 def _corrections_from(views: list[SpinView], strips: list[Strip | None], about: np.ndarray, off_axis: np.ndarray,
-                      axis: tuple[np.ndarray, np.ndarray], config: SpinGraphConfig, max_view_deg: float = 180.0
-                      ) -> SpinGraphResult:
+                      axis: tuple[np.ndarray, np.ndarray], config: SpinGraphConfig, max_view_deg: float = 180.0,
+                      min_pair_contrast: float = 0.0) -> SpinGraphResult:
     """:func:`_spin_corrections` from the keyframes' strips (``_spin_table``'s ``about`` / ``off_axis``); pairs
-    only between keyframes the tracker turned at most ``max_view_deg`` apart (:func:`_pair_measurements`)."""
+    only between keyframes the tracker turned at most ``max_view_deg`` apart and not between two strips below
+    ``min_pair_contrast`` (:func:`_pair_measurements`)."""
     measured = [i for i, s in enumerate(strips) if s is not None]
     if config.static_template and len(measured) >= config.min_background_views:
         remove_static_template(strips, measured, about, config)
     if len(measured) < config.min_measured:
         return SpinGraphResult({}, {}, axis, len(measured), 0, declined=f"{len(measured)} print strips")
     static = {(i, j): -float(about[i, j]) for a, i in enumerate(measured) for j in measured[a + 1:]}
-    pairs = _pair_measurements(strips, measured, static, config, max_view_deg)
+    pairs = _pair_measurements(strips, measured, static, config, max_view_deg, min_pair_contrast)
     if not pairs:
         return SpinGraphResult({}, {}, axis, len(measured), 0, declined="no pair of strips matched")
     pure = [False] + [_turning(about[k - 1, k], off_axis[k - 1, k], config.pure_spin_deg, config.max_off_axis_share,

@@ -55,6 +55,7 @@ class SpinGraphConfig:
     exclusion_deg: float = 2.0
     static_template: bool = False     # subtract the strips' median at the same camera angle
     static_exclusion_deg: float = 3.0  # ignore the correlation where camera-fixed appearance lines up
+    min_pair_contrast: float = 0.0    # print strips: no pair of two strips whose RMS is under this share of the p90
     still_pairs: bool = True          # measure pairs the tracker turned less than twice that too (session 30)
     shape_pairs: bool = True          # where the print declines: the graph on each keyframe's shape strip, its
     shape_row_off_m: float = 0.006    # points out of the radius profile by more than ``shape_min_residual_m``

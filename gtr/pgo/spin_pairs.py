@@ -15,7 +15,8 @@ from gtr.pgo.spin_strips import Strip
 
 
 def pair_measurements(strips: list[Strip | None], measured: list[int], static: dict[tuple[int, int], float],
-                       config: SpinGraphConfig, max_view_deg: float = 180.0) -> list[tuple[int, int, float, float]]:
+                       config: SpinGraphConfig, max_view_deg: float = 180.0, min_contrast: float = 0.0
+                       ) -> list[tuple[int, int, float, float]]:
     """(i, j, δ_j − δ_i in degrees, weight) for every pair of strips with a distinct correlation peak.
     ``static[(i, j)]`` is the shift at which appearance fixed to the camera (shading the background did not
     remove, a busy print's median) lines up: the correlation there is ignored (±``static_exclusion_deg``).
@@ -23,13 +24,21 @@ def pair_measurements(strips: list[Strip | None], measured: list[int], static: d
     that reads a plain can as still while it turns leaves the print's shift as the only peak outside the
     exclusion (noisy held-out bottle s2003, 83° tracked), and a truly still object leaves no distinct one.
     Pairs the tracker turned more than ``max_view_deg`` apart (mod 360°) are not measured (the shape
-    strips: a protrusion seen from two sides shows two parts of it, and the pair reads their offset)."""
+    strips: a protrusion seen from two sides shows two parts of it, and the pair reads their offset). Pairs
+    whose two strips both have an RMS under ``min_contrast`` of the strips' 90th percentile are not measured:
+    two keyframes that see none of a banded print's marks hold only residual shading fixed to the camera,
+    and their pair reads a shift just beside the camera-fixed one (development banded cans s1051 and s1053
+    at their true poses: such pairs, both strips at RMS 0.025–0.044, set the turn across the stretch
+    without the logo, and the graph passed 70–80° off)."""
     n_t = strips[measured[0]].values.shape[1]
     spectra = {}
     for i in measured:
         s = strips[i]
         spectra[i] = (np.fft.rfft(s.values, axis=1), np.fft.rfft(s.valid, axis=1),
                       np.fft.rfft(s.values ** 2, axis=1))
+    rms = {i: float(np.sqrt((strips[i].values ** 2).sum() / max(float(strips[i].valid.sum()), 1.0)))
+           for i in measured}
+    blank_floor = min_contrast * float(np.percentile(list(rms.values()), 90))
     shifts_deg = np.arange(n_t) * config.bin_deg
     exclusion = int(round(config.exclusion_deg / config.bin_deg))
     out = []
@@ -37,6 +46,8 @@ def pair_measurements(strips: list[Strip | None], measured: list[int], static: d
         fa, ma, qa = spectra[i]
         for j in measured[a_pos + 1:]:
             if abs(wrap_deg(static[(i, j)])) > max_view_deg:   # seen from too different directions
+                continue
+            if max(rms[i], rms[j]) < blank_floor:   # both strips blank: only camera-fixed residue to read
                 continue
             fb, mb, qb = spectra[j]
             # c(s) = Σ_θ A(θ) B(θ + s), over the height rows.

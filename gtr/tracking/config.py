@@ -57,6 +57,9 @@ class TrackerConfig:
                                             # complexity is above this and the geometry sees every rotation
                                             # (it holds the pose; 0 = off)
     static_appearance_tol: float = 0.6      # drop keyframe samples the frame repeats at the same pixel (0 = off)
+    static_retry_spin_deg: float = 0.0      # textured frames: where the refinement turned the spin (about the axis the
+                                            # geometry is blind to) more than this from the tracked pose, refine again
+                                            # without the static samples (0 = off)
     spin_scan_deg: float = 8.0              # low texture + a blind rotation: 1-D photometric search ± this (0 = off)
     spin_scan_step_deg: float = 0.5
     spin_scan_min_gain: float = 0.1         # ... kept when it lowers the cost by this share of the start's

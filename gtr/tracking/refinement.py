@@ -37,9 +37,10 @@ class KeyframeRefinement:
         frame.cloud = frame_cloud(frame.depth_m, self.K, frame.mask, self.config.voxel_m)
         return self._refine_against(frame, pose, self.model, self.keyframes[-1])
 
-    def _refine_against(self, frame: TrackedFrame, pose: np.ndarray, model: ObjectModel, keyframe: Keyframe
-                        ) -> np.ndarray:
-        """The refinement of :meth:`_refine` against a given model and photometric keyframe."""
+    def _refine_against(self, frame: TrackedFrame, pose: np.ndarray, model: ObjectModel, keyframe: Keyframe,
+                        drop_static: bool = False) -> np.ndarray:
+        """The refinement of :meth:`_refine` against a given model and photometric keyframe; ``drop_static``:
+        without the keyframe samples the frame repeats at the same pixel, textured frames too."""
         cfg = self.config
         points = np.asarray(frame.cloud.points)
         if len(model) < 50 or len(points) < 50:
@@ -58,7 +59,7 @@ class KeyframeRefinement:
                 and not self._spin_blind
             use_image = not frame.flags & FLAG_LOST and not geometry_holds
         photometric = keyframe.photometric if use_image else None
-        if photometric is not None and frame.low_texture and cfg.static_appearance_tol > 0:
+        if photometric is not None and (frame.low_texture or drop_static) and cfg.static_appearance_tol > 0:
             photometric = drop_static_samples(photometric, frame.photo_image, cfg.static_appearance_tol)
         # Low texture on a symmetric object: its spin comes from a 1-D search over the samples that changed.
         scan_target = None
@@ -68,7 +69,7 @@ class KeyframeRefinement:
         if scanned and cfg.spin_scan_deg > 0 and cfg.static_appearance_tol > 0:
             scan_target = drop_static_samples(keyframe.photometric, frame.photo_image, cfg.static_appearance_tol)
         corners = np.asarray(model.cloud.get_axis_aligned_bounding_box().get_box_points())
-        refined = pose
+        refined, blind_axis = pose, None
         # Dense matches on low texture can drag the coarse pose degrees off (a hand's edge); query-point
         # tracks leave it within a fraction of one, where more rounds only follow the depth noise.
         round_index, repeats = 0, cfg.refine_repeat_rounds if frame.flags & FLAG_DENSE else 0
@@ -98,6 +99,7 @@ class KeyframeRefinement:
             if last_round:  # after a geometric round: a shift left in the start would read as spin
                 axis = blind_rotation_axis(refined, geometric, cfg.lost_observable_ratio)
                 frame.spin_blind = axis is not None
+                blind_axis = axis
                 scannable = axis is not None and scan_target is not None \
                     and len(scan_target) >= cfg.spin_scan_min_samples
                 if scannable:
@@ -128,6 +130,17 @@ class KeyframeRefinement:
                 repeats -= 1  # still moving: associate again at this gate (the start was far off)
                 continue
             round_index += 1
+        turned = abs(spin_turn_deg(refined, pose, blind_axis[0])) if blind_axis is not None else 0.0
+        if not drop_static and photometric is not None and not frame.low_texture \
+                and 0 < cfg.static_retry_spin_deg < turned:
+            # The tracked points set the spin; the image term may have turned it back toward appearance fixed
+            # to the camera (a glossy bottle's highlight, its shading: development text bottles s1030, s1048,
+            # s1058). Without those samples the print alone answers: kept where it turns less than half as far.
+            kept = (frame.flags, frame.spin_blind, frame.blind_axis)
+            retried = self._refine_against(frame, pose, model, keyframe, drop_static=True)
+            if abs(spin_turn_deg(retried, pose, blind_axis[0])) < 0.5 * turned:
+                return retried
+            frame.flags, frame.spin_blind, frame.blind_axis = kept
         correction_deg = geodesic_deg(refined[:3, :3], pose[:3, :3])
         correction_m = np.linalg.norm(refined[:3, 3] - pose[:3, 3])
         if correction_deg > cfg.icp_max_correction_deg or correction_m > cfg.icp_max_correction_m:
@@ -228,3 +241,8 @@ def _static_angle_deg(pose: np.ndarray, keyframe: Keyframe, axis: tuple[np.ndarr
     ``pose``) that turns the frame back to ``keyframe``'s angle about the axis: where a symmetric object's
     appearance fixed to the camera (shading, highlights, the silhouette) lines up with the keyframe's."""
     return -float(np.degrees(angle_about(pose[:3, :3] @ keyframe.ob_in_cam[:3, :3].T, axis[0])))
+
+
+def spin_turn_deg(pose: np.ndarray, start: np.ndarray, direction: np.ndarray) -> float:
+    """The turn (degrees, signed) from ``start`` to ``pose`` about the camera-frame unit ``direction``."""
+    return float(np.degrees(angle_about(pose[:3, :3] @ start[:3, :3].T, direction)))

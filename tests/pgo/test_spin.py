@@ -372,9 +372,9 @@ def test_the_revolved_rows_correct_a_sprays_drift_and_fall_back_to_every_row(spr
     calls = []
     corrections_from = spin._corrections_from
 
-    def declines_on_revolved_rows(views_, strips, *args):
+    def declines_on_revolved_rows(views_, strips, *args, **kwargs):
         calls.append(len(calls))
-        result = corrections_from(views_, strips, *args)
+        result = corrections_from(views_, strips, *args, **kwargs)
         if len(calls) == 1:
             result.declined = "declined for the test"
         return result
@@ -565,3 +565,35 @@ def test_the_blank_retry_runs_only_where_every_other_strip_declines(can_views, m
     floors.clear()
     optimise_spin(blank, seq.K, SpinGraphConfig(enabled=True, min_strip_contrast=0.0))
     assert set(floors) == {0.0}
+
+
+def test_pairs_of_two_blank_strips_are_not_measured():
+    """Two keyframes that both see none of a banded print's marks hold only residual shading, and their pair
+    reads a shift that is not the print's (development banded cans s1051 and s1053 at their true poses: the
+    wrong near pairs had both strips at RMS 0.025–0.044 against a 90th percentile near 0.08, and they set the
+    turn across the stretch without the logo: 74.57° and 90.36° after the graph). With ``min_pair_contrast``
+    such pairs are not measured; a pair with one strip above the floor still is, and so is every pair at 0."""
+    from gtr.pgo.spin_pairs import pair_measurements
+    from gtr.pgo.spin_strips import Strip
+
+    rng = np.random.default_rng(5)
+    n_h, n_t = 20, 360
+    printed = cv2.GaussianBlur(rng.normal(0.0, 1.0, (n_h, n_t)).astype(np.float32), (0, 0), 2.0)
+    printed *= 0.1 / printed.std()
+    residue = 0.3 * np.roll(printed[::-1], 90, axis=1)   # shading: another pattern, a third of the contrast
+    valid = np.zeros((n_h, n_t), np.float32)
+    valid[:, 100:220] = 1.0
+
+    def strip(pattern: np.ndarray, shift_deg: int) -> Strip:
+        return Strip(np.roll(pattern, -shift_deg, axis=1) * valid, valid.copy())
+
+    # Keyframes 0-3 see the print, each turned 4° further (their strips shift by the correction only: 0);
+    # keyframes 4 and 5 see only the residue, which reads a 7° shift between them.
+    strips = [strip(printed, 0) for _ in range(4)] + [strip(residue, 0), strip(residue, 7)]
+    measured = list(range(6))
+    static = {(i, j): 60.0 for i in measured for j in measured if i < j}   # the exclusion far away
+    everything = pair_measurements(strips, measured, static, SpinGraphConfig(enabled=True))
+    gated = pair_measurements(strips, measured, static, SpinGraphConfig(enabled=True), min_contrast=0.6)
+    shift = {(i, j): d for i, j, d, _ in everything}
+    assert abs(shift[(4, 5)] + 7.0) < 0.5 and all(abs(shift[(i, j)]) < 0.5 for i in range(4) for j in range(i + 1, 4))
+    assert {(i, j) for i, j, _, _ in gated} == set(shift) - {(4, 5)}
