@@ -11,7 +11,7 @@ import numpy as np
 
 from gtr.pgo.spin_axis import wrap_deg
 from gtr.pgo.spin_config import SpinGraphConfig
-from gtr.pgo.spin_strips import Strip
+from gtr.pgo.spin_strips import Strip, strip_rms
 
 
 def pair_measurements(strips: list[Strip | None], measured: list[int], static: dict[tuple[int, int], float],
@@ -36,8 +36,7 @@ def pair_measurements(strips: list[Strip | None], measured: list[int], static: d
         s = strips[i]
         spectra[i] = (np.fft.rfft(s.values, axis=1), np.fft.rfft(s.valid, axis=1),
                       np.fft.rfft(s.values ** 2, axis=1))
-    rms = {i: float(np.sqrt((strips[i].values ** 2).sum() / max(float(strips[i].valid.sum()), 1.0)))
-           for i in measured}
+    rms = {i: strip_rms(strips[i]) for i in measured}
     blank_floor = min_contrast * float(np.percentile(list(rms.values()), 90))
     shifts_deg = np.arange(n_t) * config.bin_deg
     exclusion = int(round(config.exclusion_deg / config.bin_deg))

@@ -125,9 +125,12 @@ def without_blanks(strips: list[Strip | None], min_share: float) -> list[Strip |
     pairs read a shift just outside the camera-fixed one (development banded bottle s1013 at its true poses:
     25 of 56 near pairs off by 3-27°, 24 of them with a strip of RMS 0.059-0.083, where 27 of the 31 right
     ones have both at 0.083-0.118; 2 of 29 off without them)."""
-    rms = [float(np.sqrt((s.values ** 2).sum() / max(float(s.valid.sum()), 1.0))) if s is not None else 0.0
-           for s in strips]
-    return _without_below(strips, rms, min_share, 0.0)
+    return _without_below(strips, [strip_rms(s) if s is not None else 0.0 for s in strips], min_share, 0.0)
+
+
+def strip_rms(strip: Strip) -> float:
+    """The RMS of a strip's values over its valid bins (log-ratio units)."""
+    return float(np.sqrt((strip.values ** 2).sum() / max(float(strip.valid.sum()), 1.0)))
 
 
 def without_slivers(strips: list[Strip | None], min_share: float) -> list[Strip | None]:

@@ -130,9 +130,10 @@ class KeyframeRefinement:
                 repeats -= 1  # still moving: associate again at this gate (the start was far off)
                 continue
             round_index += 1
-        turned = abs(spin_turn_deg(refined, pose, blind_axis[0])) if blind_axis is not None else 0.0
-        if not drop_static and photometric is not None and not frame.low_texture \
-                and 0 < cfg.static_retry_spin_deg < turned:
+        retry = cfg.static_retry_spin_deg > 0 and not drop_static and photometric is not None \
+            and not frame.low_texture and blind_axis is not None
+        turned = abs(spin_turn_deg(refined, pose, blind_axis[0])) if retry else 0.0
+        if retry and turned > cfg.static_retry_spin_deg:
             # The tracked points set the spin; the image term may have turned it back toward appearance fixed
             # to the camera (a glossy bottle's highlight, its shading: development text bottles s1030, s1048,
             # s1058). Without those samples the print alone answers: kept where it turns less than half as far.
@@ -240,7 +241,7 @@ def _static_angle_deg(pose: np.ndarray, keyframe: Keyframe, axis: tuple[np.ndarr
     """The spin-scan angle (degrees about the camera-frame ``axis`` direction, applied on the left of
     ``pose``) that turns the frame back to ``keyframe``'s angle about the axis: where a symmetric object's
     appearance fixed to the camera (shading, highlights, the silhouette) lines up with the keyframe's."""
-    return -float(np.degrees(angle_about(pose[:3, :3] @ keyframe.ob_in_cam[:3, :3].T, axis[0])))
+    return -spin_turn_deg(pose, keyframe.ob_in_cam, axis[0])
 
 
 def spin_turn_deg(pose: np.ndarray, start: np.ndarray, direction: np.ndarray) -> float:

@@ -595,5 +595,6 @@ def test_pairs_of_two_blank_strips_are_not_measured():
     everything = pair_measurements(strips, measured, static, SpinGraphConfig(enabled=True))
     gated = pair_measurements(strips, measured, static, SpinGraphConfig(enabled=True), min_contrast=0.6)
     shift = {(i, j): d for i, j, d, _ in everything}
-    assert abs(shift[(4, 5)] + 7.0) < 0.5 and all(abs(shift[(i, j)]) < 0.5 for i in range(4) for j in range(i + 1, 4))
+    assert abs(shift[(4, 5)] + 7.0) < 0.5
+    assert all(abs(shift[(i, j)]) < 0.5 for i in range(4) for j in range(i + 1, 4))
     assert {(i, j) for i, j, _, _ in gated} == set(shift) - {(4, 5)}
