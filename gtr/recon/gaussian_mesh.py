@@ -25,6 +25,8 @@ from gtr.splat.render import render
 @dataclass
 class GaussianReconConfig:
     stride_px: int = 4               # one Gaussian per stride² masked pixels of every keyframe
+    init_voxel_m: float = 0.002      # ... then one per cube of this size, nearest its centre (metres; 0 = every
+                                     # sample kept: 3.6x slower fit, thicker mesh, +0.75 dB keyframe PSNR)
     depth_median_px: int = 5         # keyframe depth is median-filtered (3 or 5 px; 0 = off) before use
     fit_iterations: int = 400        # Adam steps over all keyframes (one view per step)
     fit_downscale: int = 2           # keyframes fitted at 1/downscale resolution
@@ -81,14 +83,14 @@ def smoothed_depth(frames: list[Keyframe], median_px: int) -> list[Keyframe]:
 
 def fit_keyframe_gaussians(frames: list[Keyframe], K: np.ndarray, config: GaussianReconConfig,
                            progress: bool = False) -> Gaussians:
-    """Initialise Gaussians from every keyframe ``(rgb, depth_m, mask, ob_in_cam)`` and fit them jointly
-    (on the median-filtered depth)."""
+    """Initialise Gaussians from every keyframe ``(rgb, depth_m, mask, ob_in_cam)``, thin them to one per
+    ``init_voxel_m`` cube (object frame) and fit them jointly (on the median-filtered depth)."""
     frames = smoothed_depth(frames, config.depth_median_px)
     parts = [init_from_rgbd(rgb, depth, mask, K, pose, stride_px=config.stride_px)
              for rgb, depth, mask, pose in frames if mask.any()]
     if not parts:
         raise ValueError("no keyframe has a non-empty mask: nothing to reconstruct")
-    initial = Gaussians.concat(parts)
+    initial = Gaussians.concat(parts).thinned(config.init_voxel_m)
     views = [View.from_numpy(rgb, depth, mask, K, pose).downscaled(config.fit_downscale)
              for rgb, depth, mask, pose in frames if mask.any()]
     if config.fit_iterations <= 0:

@@ -85,6 +85,22 @@ class Gaussians:
         quats = quat_multiply(matrix_to_quat(rotation)[None], self.quats)
         return Gaussians(means, self.log_scales, quats, self.opacity_logits, self.sh_dc, self.sh_rest)
 
+    def thinned(self, voxel_m: float) -> "Gaussians":
+        """One Gaussian per ``voxel_m`` cube of the object frame: the one nearest its cube's centre (in input
+        order on ties); ``voxel_m`` <= 0 returns ``self``. Overlapping RGB-D views each lay the same surface
+        down again; thinned, the set keeps one view's sampling density."""
+        if voxel_m <= 0 or len(self) == 0:
+            return self
+        means = self.means.detach().cpu().numpy().astype(np.float64)
+        cells = np.floor(means / voxel_m)
+        off_centre = np.linalg.norm(means - (cells + 0.5) * voxel_m, axis=1)
+        keys = cells.astype(np.int64)
+        order = np.lexsort((off_centre, keys[:, 2], keys[:, 1], keys[:, 0]))
+        sorted_keys = keys[order]
+        first = np.ones(len(order), bool)
+        first[1:] = np.any(sorted_keys[1:] != sorted_keys[:-1], axis=1)
+        return self.subset(torch.as_tensor(np.sort(order[first])))
+
     @staticmethod
     def concat(parts: list["Gaussians"]) -> "Gaussians":
         if not parts:

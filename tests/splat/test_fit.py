@@ -47,3 +47,26 @@ def test_quaternion_matrix_round_trip():
     rot = torch.as_tensor(rotation_about(np.array([1.0, -2.0, 0.5]), 2.5))
     torch.testing.assert_close(quat_to_matrix(matrix_to_quat(rot)[None])[0], rot)
     assert isinstance(Gaussians.empty(), Gaussians) and len(Gaussians.empty()) == 0
+
+
+def test_thinning_keeps_one_gaussian_per_voxel_the_one_nearest_its_centre():
+    voxel = 0.002
+    rng = np.random.default_rng(0)
+    centres = (rng.integers(-20, 20, size=(200, 3)) + 0.5) * voxel
+    centres = np.unique(centres, axis=0)
+    # Each cube holds its exact centre plus three samples up to 0.4 voxels off it, in a shuffled order.
+    offsets = rng.uniform(-0.4, 0.4, size=(len(centres), 3, 3)) * voxel
+    means = np.concatenate([centres[:, None], centres[:, None] + offsets], 1).reshape(-1, 3)
+    order = rng.permutation(len(means))
+    tag = np.tile([1.0, 0.0, 0.0, 0.0], len(centres))[order]   # 1 on the cube centres
+    n = len(means)
+    gaussians = Gaussians(means=torch.as_tensor(means[order], dtype=torch.float32),
+                          log_scales=torch.zeros(n, 3), quats=torch.tile(torch.tensor([1.0, 0, 0, 0]), (n, 1)),
+                          opacity_logits=torch.as_tensor(tag, dtype=torch.float32), sh_dc=torch.zeros(n, 3),
+                          sh_rest=torch.zeros(n, 15, 3))
+    thinned = gaussians.thinned(voxel)
+    assert len(thinned) == len(centres)
+    assert bool((thinned.opacity_logits == 1.0).all())        # the centre sample won in every cube
+    cells = np.floor(thinned.means.numpy() / voxel)
+    assert len(np.unique(cells, axis=0)) == len(centres)
+    assert gaussians.thinned(0.0) is gaussians
