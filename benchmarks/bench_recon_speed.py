@@ -3,14 +3,15 @@ settings, on the same keyframes, in one run — per-stage seconds, their medians
 Chamfer distance / F-score against the generator's ground-truth mesh (issue 20).
 
     .venv/bin/python benchmarks/bench_recon_speed.py TRACK ... \
-        --before "fit_iterations=400 fit_downscale=2" --after "fit_iterations=120" [--repeats 1]
+        --before "init_voxel_m=0" --after "init_voxel_m=0.002" [--repeats 1]
 
 A TRACK is a run folder of a finished run (its ``run.zarr``: keyframes, masks and final poses, what the
 ``gs_fit`` stage reads; its ``metrics.json`` names the sequence) or a cached tracker run ``.pkl``
-(``benchmarks/bench_spin_graph.py --tracks-only`` writes them: poses, keyframes, masks, sequence folder). ``--before`` / ``--after`` are ``GaussianReconConfig`` fields
-(``gtr/recon/gaussian_mesh.py``) as ``key=value`` pairs over its defaults; the two run alternately on each
-track (before first on even repeats, after first on odd ones), single process, torch on 2 threads. The mesh
-is brought into the ground-truth object frame through frame 0 (as ``gtr eval`` does).
+(``benchmarks/bench_spin_graph.py --tracks-only`` writes them: poses, keyframes, masks, sequence folder).
+``--before`` / ``--after`` are ``GaussianReconConfig`` fields (``gtr/recon/gaussian_mesh.py``) as
+``key=value`` pairs over its defaults; the two run alternately on each track (before first on even
+repeats, after first on odd ones), single process, torch on 2 threads. The mesh is brought into the
+ground-truth object frame through frame 0 (as ``gtr eval`` does).
 """
 
 from __future__ import annotations
@@ -130,8 +131,8 @@ def main() -> None:
                 rows[name].append(row)
                 print(f"| {label} | {name} | {len(frames)} | {row['gaussians']} | {row['fit_s']:.1f} | "
                       f"{row['views_s']:.1f} | {row['tsdf_s']:.1f} | {row['total_s']:.1f} | "
-                      f"{row.get('CD_mm', float('nan')):.3f} | {row.get('F', float('nan')):.3f} | {row['PSNR_dB']:.2f} |",
-                      flush=True)
+                      f"{row.get('CD_mm', float('nan')):.3f} | {row.get('F', float('nan')):.3f} | "
+                      f"{row['PSNR_dB']:.2f} |", flush=True)
     print("\n| stage | before median | after median | ratio before / after |")
     print("|---|---|---|---|")
     for stage in STAGES + ("CD_mm", "PSNR_dB"):

@@ -308,6 +308,14 @@ class RunStore:
             occluder=np.asarray(results["occluder"][index]).astype(bool) if "occluder" in results else None,
         )
 
+    def mask_and_pose(self, index: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """(mask [H, W] bool, ob_in_cam 4x4) the tracker used and found for frame ``index``, or None if it is
+        not done: two reads where :meth:`result` makes one per stored field and timing."""
+        if not bool(self.group["progress/track"][index]):
+            return None
+        results = self.group["results"]
+        return np.asarray(results["mask"][index]).astype(bool), np.asarray(results["ob_in_cam"][index])
+
     def poses(self) -> np.ndarray:
         """[N, 4, 4] stored ob_in_cam (NaN where not yet tracked)."""
         return np.asarray(self.group["results/ob_in_cam"][...])

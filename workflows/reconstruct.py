@@ -39,8 +39,8 @@ def _peak_rss_mb() -> int:
 def _keyframes(store: RunStore) -> list:
     frames = []
     for index in store.keyframes():
-        result = store.result(int(index))
-        frames.append((store.rgb(int(index)), store.depth_m(int(index)), result.mask, result.ob_in_cam))
+        mask, ob_in_cam = store.mask_and_pose(int(index))
+        frames.append((store.rgb(int(index)), store.depth_m(int(index)), mask, ob_in_cam))
     return frames
 
 

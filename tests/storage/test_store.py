@@ -43,6 +43,10 @@ def test_round_trip_frames_and_results(tmp_path):
     assert result.keyframe and result.flags == 5 and result.timings_ms == {"track": 17.5}
     assert result.appearance_complexity == pytest.approx(4.5) and result.geometric_complexity == pytest.approx(0.12)
     assert again.result(2) is None and np.isnan(again.poses()[2]).all()
+    used_mask, used_pose = again.mask_and_pose(3)   # what the offline stages read
+    np.testing.assert_array_equal(used_mask, result.mask)
+    np.testing.assert_array_equal(used_pose, pose)
+    assert again.mask_and_pose(2) is None
     assert list(again.keyframes()) == [3]
     np.testing.assert_array_equal(again.K, np.diag([100.0, 100.0, 1.0]))
     assert again.gt_poses().shape == (8, 4, 4)
