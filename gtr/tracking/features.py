@@ -11,7 +11,7 @@ stays put in the image while the object turns, does not drag the tracker.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
 
 import cv2
 import numpy as np
@@ -45,12 +45,28 @@ def mask_bbox(mask: np.ndarray, margin: int = 0) -> tuple[int, int, int, int] | 
             min(int(xs.max()) + 1 + margin, w), min(int(ys.max()) + 1 + margin, h))
 
 
-@dataclass
 class Keypoints:
-    """pixel positions [N, 2] float32 (u, v) and SIFT descriptors [N, 128] float32."""
+    """Pixel positions [N, 2] float32 (u, v) and SIFT descriptors [N, 128] float32.
 
-    points: np.ndarray
-    descriptors: np.ndarray
+    The descriptors may be computed lazily (``describe``: a callable returning them), on first access of
+    ``descriptors``: only keyframes and re-localised frames read them, and detection alone is what the
+    appearance test needs.
+    """
+
+    def __init__(self, points: np.ndarray, descriptors: np.ndarray | None = None,
+                 describe: Callable[[], np.ndarray] | None = None):
+        if descriptors is None and describe is None:
+            raise ValueError("Keypoints needs descriptors or a way to compute them")
+        self.points = points
+        self._descriptors = descriptors
+        self._describe = describe
+
+    @property
+    def descriptors(self) -> np.ndarray:
+        if self._descriptors is None:
+            self._descriptors = self._describe()
+            self._describe = None
+        return self._descriptors
 
     def __len__(self) -> int:
         return len(self.points)
@@ -60,7 +76,7 @@ class Keypoints:
 
 
 class SiftDetector:
-    """OpenCV SIFT on the mask's bounding-box crop (full-image coordinates returned)."""
+    """OpenCV SIFT on the mask's bounding-box crop (full-image coordinates returned); descriptors on demand."""
 
     def __init__(self, max_points: int = 1000, contrast_threshold: float = 0.02):
         self.sift = cv2.SIFT_create(nfeatures=max_points, contrastThreshold=contrast_threshold)
@@ -70,12 +86,21 @@ class SiftDetector:
         if box is None:
             return Keypoints(np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32))
         x0, y0, x1, y1 = box
+        crop = gray[y0:y1, x0:x1].copy()
         crop_mask = (mask[y0:y1, x0:x1] > 0).astype(np.uint8) * 255
-        keypoints, descriptors = self.sift.detectAndCompute(gray[y0:y1, x0:x1], crop_mask)
+        keypoints = self.sift.detect(crop, crop_mask)
         if not keypoints:
             return Keypoints(np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32))
         points = np.array([kp.pt for kp in keypoints], np.float32) + np.array([x0, y0], np.float32)
-        return Keypoints(points, descriptors.astype(np.float32))
+
+        def describe() -> np.ndarray:
+            described, descriptors = self.sift.compute(crop, keypoints)
+            if len(described) != len(keypoints) or any(a.pt != b.pt for a, b in zip(described, keypoints)):
+                # compute() dropped or moved a keypoint: the joint call, whose keypoints detect() matches
+                _, descriptors = self.sift.detectAndCompute(crop, crop_mask)
+            return descriptors.astype(np.float32)
+
+        return Keypoints(points, describe=describe)
 
 
 def corner_points(gray: np.ndarray, mask: np.ndarray, max_points: int = 400, min_distance_px: float = 5.0,

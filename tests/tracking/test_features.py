@@ -84,3 +84,22 @@ def test_descriptor_matching_finds_the_same_keypoints(first_frames):
     a = sift.detect(to_gray(seq.rgb(0)), seq.mask(0))
     pairs = match_descriptors(a.descriptors, a.descriptors)
     assert len(pairs) > 0.5 * len(a) and (pairs[:, 0] == pairs[:, 1]).mean() > 0.9
+
+
+def test_lazy_descriptors_equal_the_joint_detect_and_compute(first_frames):
+    """Descriptors are computed only when read (keyframes, re-localisation); they must be OpenCV's joint
+    detectAndCompute result bit for bit, or the re-localisation's matches would change."""
+    sift = SiftDetector()
+    for seq in first_frames.values():
+        gray, mask = to_gray(seq.rgb(1)), seq.mask(1)
+        lazy = sift.detect(gray, mask)
+        ys, xs = np.nonzero(mask)
+        x0, y0 = max(xs.min() - 8, 0), max(ys.min() - 8, 0)
+        x1, y1 = min(xs.max() + 9, mask.shape[1]), min(ys.max() + 9, mask.shape[0])
+        joint, descriptors = sift.sift.detectAndCompute(gray[y0:y1, x0:x1],
+                                                        mask[y0:y1, x0:x1].astype(np.uint8) * 255)
+        assert len(lazy) == len(joint) > 0
+        np.testing.assert_array_equal(lazy.points, np.array([k.pt for k in joint], np.float32)
+                                      + np.array([x0, y0], np.float32))
+        np.testing.assert_array_equal(lazy.descriptors, descriptors)
+        np.testing.assert_array_equal(lazy.subset(np.arange(len(lazy)) % 2 == 0).descriptors, descriptors[::2])
