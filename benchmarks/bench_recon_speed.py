@@ -39,6 +39,7 @@ from gtr.recon.tsdf import TsdfConfig, fuse_tsdf  # noqa: E402
 from gtr.splat.fit import View, masked_psnr  # noqa: E402
 from gtr.splat.render import render as render_view  # noqa: E402
 from storage.store import RunStore  # noqa: E402
+from workflows.reconstruct import _keyframes as stored_keyframes  # noqa: E402
 
 STAGES = ("fit_s", "views_s", "tsdf_s", "total_s")
 
@@ -62,9 +63,7 @@ def load_keyframes(path: Path) -> tuple:
     if path.is_dir():
         store = RunStore.open(str(path / "run.zarr"), mode="r")
         seq = open_sequence(json.loads((path / "metrics.json").read_text())["sequence"], check_images=False)
-        frames = [(store.rgb(int(i)), store.depth_m(int(i)), store.result(int(i)).mask,
-                   store.result(int(i)).ob_in_cam) for i in store.keyframes()]
-        return seq, frames, store.result(0).ob_in_cam
+        return seq, stored_keyframes(store), store.mask_and_pose(0)[1]
     track = pickle.load(open(path, "rb"))
     data = track.get("data") or path.parent.parent / "data" / path.stem   # OUT/tracks/X.pkl -> OUT/data/X
     seq = open_sequence(str(data), check_images=False)

@@ -132,7 +132,8 @@ def collect(sweep_dir: Path) -> list[dict]:
         rows.append({"config": config or "tracker=auto refine=icp (defaults)", "sequence": sequence.name, **{
             k: metrics.get(k) for k in ("R_err_deg", "T_err_mm", "ADD_auc", "ADDS_auc", "CD_mm", "F_score")},
             "R_end_turn_deg": end_of_turn_error(job / "ob_in_cam", sequence),
-            "fps": timings["stages_s"].get("track_fps"), "median_ms": timings["tracker_median_ms"]})
+            "fps": timings["stages_s"].get("track_fps"), "median_ms": timings["tracker_median_ms"],
+            "stages_s": timings["stages_s"], "keyframes": timings.get("keyframes")})
     return rows
 
 

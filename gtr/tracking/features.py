@@ -68,6 +68,10 @@ class Keypoints:
             self._describe = None
         return self._descriptors
 
+    @staticmethod
+    def empty() -> "Keypoints":
+        return Keypoints(np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32))
+
     def __len__(self) -> int:
         return len(self.points)
 
@@ -84,13 +88,13 @@ class SiftDetector:
     def detect(self, gray: np.ndarray, mask: np.ndarray) -> Keypoints:
         box = mask_bbox(mask, margin=8)
         if box is None:
-            return Keypoints(np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32))
+            return Keypoints.empty()
         x0, y0, x1, y1 = box
         crop = gray[y0:y1, x0:x1].copy()
         crop_mask = (mask[y0:y1, x0:x1] > 0).astype(np.uint8) * 255
         keypoints = self.sift.detect(crop, crop_mask)
         if not keypoints:
-            return Keypoints(np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32))
+            return Keypoints.empty()
         points = np.array([kp.pt for kp in keypoints], np.float32) + np.array([x0, y0], np.float32)
 
         def describe() -> np.ndarray:

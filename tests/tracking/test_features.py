@@ -8,8 +8,8 @@ import pytest
 
 from gtr.io.sequence import open_sequence
 from gtr.synth.generate import SynthSpec, generate_sequence
-from gtr.tracking.features import (SiftDetector, appearance_complexity, informative_points, motion_information,
-                                   structure_tensors, to_gray)
+from gtr.tracking.features import (SiftDetector, appearance_complexity, informative_points, mask_bbox,
+                                   motion_information, structure_tensors, to_gray)
 from gtr.tracking.matching import DenseMatcher, match_descriptors, track_points
 
 
@@ -93,9 +93,7 @@ def test_lazy_descriptors_equal_the_joint_detect_and_compute(first_frames):
     for seq in first_frames.values():
         gray, mask = to_gray(seq.rgb(1)), seq.mask(1)
         lazy = sift.detect(gray, mask)
-        ys, xs = np.nonzero(mask)
-        x0, y0 = max(xs.min() - 8, 0), max(ys.min() - 8, 0)
-        x1, y1 = min(xs.max() + 9, mask.shape[1]), min(ys.max() + 9, mask.shape[0])
+        x0, y0, x1, y1 = mask_bbox(mask, margin=8)   # the crop the detector works on
         joint, descriptors = sift.sift.detectAndCompute(gray[y0:y1, x0:x1],
                                                         mask[y0:y1, x0:x1].astype(np.uint8) * 255)
         assert len(lazy) == len(joint) > 0

@@ -18,7 +18,7 @@ def _frame(low_texture: bool = False, flags: int = 0, depth_pixels: int = 5000) 
     depth = np.where(mask, 0.5, 0.0)
     image = np.zeros((h, w), np.float32)
     return TrackedFrame(np.zeros((h, w, 3), np.uint8), depth, mask, image.astype(np.uint8), image, image, image,
-                        Keypoints(np.zeros((0, 2), np.float32), np.zeros((0, 128), np.float32)), 5.0, low_texture,
+                        Keypoints.empty(), 5.0, low_texture,
                         flags)
 
 
